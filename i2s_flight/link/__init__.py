@@ -1,0 +1,1 @@
+"""Zenoh link helpers: session config, key expressions and validated payload codecs."""
