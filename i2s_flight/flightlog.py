@@ -1,0 +1,488 @@
+"""The run folder and the JSONL flight log: everything a flight did, readable after a crash.
+
+A run lives in ``<root>/<timestamp>_<name>/``::
+
+    runs/20250101-120000_door_cross/
+      flight.jsonl        one JSON object per line: {"t_s": ..., "kind": ..., ...}
+      summary.json        written at the end (atomically)
+      images/<sub>/*.png  frames, subgoals, ... (cv2.imwrite)
+      plots/*.png         plot_run(): photometric error and speeds per servo step
+
+Every line is flushed to the OS as it is written, so a killed process (SIGKILL, OOM)
+keeps every record written before the kill; ``os.fsync`` every ``fsync_every`` lines (and
+after every ``fault``) keeps them across a power cut too. :func:`read_log` drops a
+truncated last line.
+
+Record kinds and the fields their helpers write:
+
+- ``setpoint``: ``requested``/``sent`` (``v_body_frd_m_s``, ``yaw_rate_rad_s``),
+  ``reasons``, ``clipped``, ``source``
+- ``telemetry``: ``p_ned_m``, ``v_ned_m_s``, ``yaw_rad``, ``in_air``, ``stamp_s``
+- ``servo``: ``step``, ``subgoal``, ``photometric_error``, ``v_m_s``, ``w_rad_s``,
+  ``frame``, ``speed_m_s``, ``rot_speed_rad_s``
+- ``skill``: ``name``, ``status``; ``event``: ``message``; ``fault``: ``message``, ``error``,
+  ``traceback``
+
+Non-finite floats are written as the strings ``"nan"``, ``"inf"``, ``"-inf"`` (strict JSON).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import re
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from datetime import datetime, timezone
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from i2s_flight.safety import GovernorResult, VehicleSnapshot
+    from i2s_flight.types import BodyVelocityCommand, Twist
+
+KINDS: tuple[str, ...] = ("setpoint", "telemetry", "servo", "skill", "event", "fault")
+LOG_NAME = "flight.jsonl"
+SUMMARY_NAME = "summary.json"
+
+_SAFE_NAME = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+# ---------------------------------------------------------------------------- JSON
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Plain JSON types from numpy arrays and scalars, dataclasses, paths, tuples, sets."""
+    if obj is None or isinstance(obj, (bool, str, int)):
+        return obj
+    if isinstance(obj, float):
+        if math.isfinite(obj):
+            return obj
+        return "nan" if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    if isinstance(obj, np.generic):
+        return to_jsonable(obj.item())
+    if isinstance(obj, np.ndarray):
+        return [to_jsonable(x) for x in obj.tolist()]
+    if isinstance(obj, Mapping):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        return [to_jsonable(x) for x in obj]
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, Path):
+        return str(obj)
+    return repr(obj)
+
+
+def _command(cmd: BodyVelocityCommand) -> dict[str, Any]:
+    return {
+        "v_body_frd_m_s": to_jsonable(cmd.v_body_frd_m_s),
+        "yaw_rate_rad_s": to_jsonable(float(cmd.yaw_rate_rad_s)),
+    }
+
+
+# ---------------------------------------------------------------------------- the log
+
+
+class FlightLog:
+    """Append-only JSONL log; one JSON object per line, flushed as it goes.
+
+    ``clock`` gives ``t_s`` (seconds) for records written without one: pass the sim clock
+    in simulation; the default is a monotonic clock that reads 0 when the log opens.
+    ``fsync_every``: ``os.fsync`` after this many lines (1: every line; 0: only on close).
+    Thread-safe. Use as a context manager or call :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        clock: Callable[[], float] | None = None,
+        fsync_every: int = 20,
+    ) -> None:
+        if fsync_every < 0:
+            raise ValueError(f"FlightLog.fsync_every: must be >= 0, got {fsync_every}")
+        self.path = Path(path)
+        if clock is None:
+            t0 = time.monotonic()
+
+            def clock() -> float:
+                return time.monotonic() - t0
+
+        self._clock = clock
+        self._fsync_every = fsync_every
+        self._unsynced = 0
+        self._lock = threading.Lock()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "x", encoding="utf-8")  # noqa: SIM115 (closed in close())
+        self.lines_written = 0
+        self.event(
+            "log opened",
+            wall_time_utc=datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
+            pid=os.getpid(),
+        )
+
+    @property
+    def closed(self) -> bool:
+        return self._file.closed
+
+    def write(self, kind: str, /, *, t_s: float | None = None, **fields: Any) -> dict[str, Any]:
+        """Write one record ``{"t_s", "kind", **fields}`` and return it (as written)."""
+        if kind not in KINDS:
+            raise ValueError(f"FlightLog.write: kind must be one of {KINDS}, got {kind!r}")
+        for reserved in ("t_s", "kind"):
+            if reserved in fields:
+                raise ValueError(f"FlightLog.write: field {reserved!r} is reserved")
+        record: dict[str, Any] = {
+            "t_s": to_jsonable(float(self._clock() if t_s is None else t_s)),
+            "kind": kind,
+        }
+        record.update(to_jsonable(fields))
+        line = json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n"
+        with self._lock:
+            if self._file.closed:
+                raise ValueError(f"FlightLog {self.path}: write after close")
+            self._file.write(line)
+            self._file.flush()  # in the OS now: survives the process being killed
+            self.lines_written += 1
+            self._unsynced += 1
+            if kind == "fault" or (self._fsync_every and self._unsynced >= self._fsync_every):
+                os.fsync(self._file.fileno())
+                self._unsynced = 0
+        return record
+
+    # Helpers, one per kind: the fields other modules and plot_run() rely on.
+
+    def setpoint(
+        self, requested: BodyVelocityCommand, result: GovernorResult, *, t_s: float | None = None
+    ) -> dict[str, Any]:
+        return self.write(
+            "setpoint",
+            t_s=t_s,
+            requested=_command(requested),
+            sent=_command(result.command),
+            reasons=list(result.reasons),
+            clipped=result.clipped,
+            source=requested.source,
+        )
+
+    def telemetry(self, vehicle: VehicleSnapshot, *, t_s: float | None = None) -> dict[str, Any]:
+        return self.write(
+            "telemetry",
+            t_s=t_s,
+            p_ned_m=vehicle.p_ned_m,
+            v_ned_m_s=vehicle.v_ned_m_s,
+            yaw_rad=vehicle.yaw_rad,
+            in_air=vehicle.in_air,
+            stamp_s=vehicle.stamp_s,
+        )
+
+    def servo(
+        self,
+        *,
+        step: int,
+        subgoal: int,
+        photometric_error: float,
+        twist: Twist,
+        t_s: float | None = None,
+        **extra: Any,
+    ) -> dict[str, Any]:
+        """One control step: ``step`` counts over the whole run, ``subgoal`` from 0."""
+        return self.write(
+            "servo",
+            t_s=t_s,
+            step=int(step),
+            subgoal=int(subgoal),
+            photometric_error=float(photometric_error),
+            v_m_s=twist.v_m_s,
+            w_rad_s=twist.w_rad_s,
+            frame=twist.frame,
+            speed_m_s=float(np.linalg.norm(twist.v_m_s)),
+            rot_speed_rad_s=float(np.linalg.norm(twist.w_rad_s)),
+            **extra,
+        )
+
+    def skill(
+        self, name: str, status: str, *, t_s: float | None = None, **extra: Any
+    ) -> dict[str, Any]:
+        """A skill step changed state: ``status`` is e.g. start, done, failed, aborted."""
+        return self.write("skill", t_s=t_s, name=name, status=status, **extra)
+
+    def event(self, message: str, *, t_s: float | None = None, **extra: Any) -> dict[str, Any]:
+        return self.write("event", t_s=t_s, message=message, **extra)
+
+    def fault(
+        self,
+        message: str,
+        *,
+        exc: BaseException | None = None,
+        t_s: float | None = None,
+        **extra: Any,
+    ) -> dict[str, Any]:
+        """Something went wrong; always fsync'd at once."""
+        if exc is not None:
+            extra["error"] = f"{type(exc).__name__}: {exc}"
+            extra["traceback"] = "".join(traceback.format_exception(exc))
+        return self.write("fault", t_s=t_s, message=message, **extra)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._file.closed:
+                return
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+
+    def __enter__(self) -> FlightLog:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc is not None and not self.closed and not isinstance(exc, KeyboardInterrupt):
+            self.fault("unhandled exception", exc=exc)
+        self.close()
+
+
+def iter_log(path: str | Path) -> Iterator[dict[str, Any]]:
+    """Records of a JSONL log in order. A truncated last line (the writer was killed
+    mid-write) is dropped; a bad line anywhere else raises ``ValueError`` naming it."""
+    path = Path(path)
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    # After the last "\n" comes either nothing or a line the writer never finished.
+    last = len(lines) - 1
+    for i, raw in enumerate(lines):
+        if not raw.strip():
+            continue
+        try:
+            record = json.loads(raw.decode("utf-8"))
+            if not isinstance(record, dict):
+                raise ValueError(f"expected a JSON object, got {type(record).__name__}")
+        except ValueError as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+            if i == last:
+                return  # truncated by a kill: everything before it is intact
+            raise ValueError(f"{path}:{i + 1}: not a JSON object line: {e}") from None
+        yield record
+
+
+def read_log(path: str | Path, kinds: Iterable[str] | None = None) -> list[dict[str, Any]]:
+    """All records (optionally only those of ``kinds``); see :func:`iter_log`."""
+    wanted = set(kinds) if kinds is not None else None
+    return [r for r in iter_log(path) if wanted is None or r.get("kind") in wanted]
+
+
+# ---------------------------------------------------------------------------- run folder
+
+
+class RunFolder:
+    """``<root>/<timestamp>_<name>/`` with the flight log, images, summary and plots.
+
+    ``root`` is the folder that holds the runs (usually ``runs``); ``now`` stamps the
+    folder name (default: local time now). Two runs started in the same second get
+    ``_2``, ``_3``, ... suffixes.
+    """
+
+    def __init__(self, root: str | Path, name: str, *, now: datetime | None = None) -> None:
+        slug = _SAFE_NAME.sub("-", name).strip("-.") or "run"
+        stamp = (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
+        root = Path(root)
+        root.mkdir(parents=True, exist_ok=True)
+        base = f"{stamp}_{slug}"
+        for n in range(1, 10_000):
+            path = root / (base if n == 1 else f"{base}_{n}")
+            try:
+                path.mkdir()
+            except FileExistsError:
+                continue
+            break
+        else:  # pragma: no cover
+            raise FileExistsError(f"RunFolder: no free folder name for {root / base}")
+        self.path = path
+        self.name = slug
+
+    @classmethod
+    def existing(cls, path: str | Path) -> RunFolder:
+        """A run folder that is already on disk (to read or plot it)."""
+        p = Path(path)
+        if not p.is_dir():
+            raise FileNotFoundError(f"RunFolder: no such folder {p}")
+        run = cls.__new__(cls)
+        run.path = p
+        run.name = p.name.split("_", 1)[-1]
+        return run
+
+    @property
+    def log_path(self) -> Path:
+        return self.path / LOG_NAME
+
+    @property
+    def summary_path(self) -> Path:
+        return self.path / SUMMARY_NAME
+
+    def open_log(
+        self, *, clock: Callable[[], float] | None = None, fsync_every: int = 20
+    ) -> FlightLog:
+        return FlightLog(self.log_path, clock=clock, fsync_every=fsync_every)
+
+    def save_image(self, subfolder: str, name: str, image: np.ndarray, *, rgb: bool = True) -> Path:
+        """Write ``images/<subfolder>/<name>.png`` and return its path relative to the run.
+
+        ``image``: HxWx3 uint8 (RGB unless ``rgb=False``), HxW uint8 or HxW uint16.
+        """
+        import cv2  # lazy: cv2 is slow to import and only needed here
+
+        sub = Path(subfolder)
+        if sub.is_absolute() or ".." in sub.parts:
+            raise ValueError(f"RunFolder.save_image: subfolder must be relative, got {subfolder!r}")
+        if _SAFE_NAME.search(name) or not name:
+            raise ValueError(f"RunFolder.save_image: name must be [A-Za-z0-9_.-]+, got {name!r}")
+        img = np.asarray(image)
+        if img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8:
+            out = cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if rgb else img
+        elif img.ndim == 2 and img.dtype in (np.uint8, np.uint16):
+            out = img
+        else:
+            raise ValueError(
+                "RunFolder.save_image: expected HxWx3 uint8, HxW uint8 or HxW uint16, "
+                f"got shape {img.shape} dtype {img.dtype}"
+            )
+        rel = Path("images") / sub / (name if name.endswith(".png") else f"{name}.png")
+        full = self.path / rel
+        full.parent.mkdir(parents=True, exist_ok=True)
+        if not cv2.imwrite(str(full), np.ascontiguousarray(out)):
+            raise OSError(f"RunFolder.save_image: cv2.imwrite failed for {full}")
+        return rel
+
+    def write_summary(self, summary: Mapping[str, Any]) -> Path:
+        """Write ``summary.json`` atomically (a reader sees the old or the new one)."""
+        tmp = self.summary_path.with_suffix(".json.tmp")
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(to_jsonable(dict(summary)), f, indent=2, allow_nan=False)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.summary_path)
+        return self.summary_path
+
+    def read_summary(self) -> dict[str, Any]:
+        with open(self.summary_path, encoding="utf-8") as f:
+            data: dict[str, Any] = json.load(f)
+        return data
+
+
+# ---------------------------------------------------------------------------- plots
+
+
+def _as_float(x: Any) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return math.nan
+    return v
+
+
+def plot_run(folder: str | Path | RunFolder) -> list[Path]:
+    """PNG plots of a run into ``<run>/plots/``; returns the files written.
+
+    - ``photometric_error.png``: photometric error per servo step (log scale), subgoal
+      changes marked (the paper's Fig. 3a);
+    - ``velocity.png``: translational and rotational speed per servo step (Fig. 3c, 3d);
+    - ``setpoints.png``: sent (and requested) body velocity and yaw rate over time, with
+      the governor's clips marked.
+
+    Needs matplotlib (the ``plots`` extra); uses the Agg canvas, never a window.
+    """
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError("plot_run needs matplotlib: pip install 'i2s-flight[plots]'") from e
+
+    run = folder if isinstance(folder, RunFolder) else RunFolder.existing(folder)
+    records = read_log(run.log_path)
+    out_dir = run.path / "plots"
+    out_dir.mkdir(exist_ok=True)
+    written: list[Path] = []
+
+    def save(fig: Figure, name: str) -> None:
+        FigureCanvasAgg(fig)
+        fig.tight_layout()
+        path = out_dir / name
+        fig.savefig(path, dpi=100)
+        written.append(path)
+
+    servo = [r for r in records if r.get("kind") == "servo"]
+    if servo:
+        steps = [int(r.get("step", i)) for i, r in enumerate(servo)]
+        pe = [_as_float(r.get("photometric_error")) for r in servo]
+        subgoals = [r.get("subgoal", 0) for r in servo]
+        changes = [steps[i] for i in range(1, len(servo)) if subgoals[i] != subgoals[i - 1]]
+
+        fig = Figure(figsize=(7, 4))
+        ax = fig.add_subplot()
+        ax.plot(steps, pe, lw=1.2)
+        if any(v > 0 for v in pe if math.isfinite(v)):
+            ax.set_yscale("log")
+        for s in changes:
+            ax.axvline(s, color="0.6", ls="--", lw=0.8)
+        ax.set_xlabel("servo step")
+        ax.set_ylabel("photometric error")
+        ax.set_title(f"{run.name}: photometric error ({len(set(subgoals))} subgoals)")
+        ax.grid(True, alpha=0.3)
+        save(fig, "photometric_error.png")
+
+        fig = Figure(figsize=(7, 5))
+        ax_v, ax_w = fig.subplots(2, 1, sharex=True)
+        ax_v.plot(steps, [_as_float(r.get("speed_m_s")) for r in servo], lw=1.2)
+        ax_v.set_ylabel("|v| (m/s)")
+        ax_v.set_title(f"{run.name}: translational and rotational speed")
+        ax_w.plot(steps, [_as_float(r.get("rot_speed_rad_s")) for r in servo], lw=1.2, c="C1")
+        ax_w.set_ylabel("|w| (rad/s)")
+        ax_w.set_xlabel("servo step")
+        for ax in (ax_v, ax_w):
+            for s in changes:
+                ax.axvline(s, color="0.6", ls="--", lw=0.8)
+            ax.grid(True, alpha=0.3)
+        save(fig, "velocity.png")
+
+    setpoints = [r for r in records if r.get("kind") == "setpoint"]
+    if setpoints:
+        t = [_as_float(r.get("t_s")) for r in setpoints]
+        fig = Figure(figsize=(8, 6))
+        axes = fig.subplots(4, 1, sharex=True)
+        labels = ["forward (m/s)", "right (m/s)", "down (m/s)", "yaw rate (rad/s)"]
+        for k, (ax, label) in enumerate(zip(axes, labels, strict=True)):
+
+            def comp(cmd: Any, k: int = k) -> float:
+                if not isinstance(cmd, dict):
+                    return math.nan
+                if k == 3:
+                    return _as_float(cmd.get("yaw_rate_rad_s"))
+                v = cmd.get("v_body_frd_m_s") or [math.nan] * 3
+                return _as_float(v[k])
+
+            req = [comp(r.get("requested")) for r in setpoints]
+            sent = [comp(r.get("sent")) for r in setpoints]
+            ax.plot(t, req, ls="--", lw=0.8, c="0.5", label="requested")
+            ax.plot(t, sent, lw=1.2, c="C0", label="sent")
+            clipped = [i for i, r in enumerate(setpoints) if r.get("clipped")]
+            if clipped:
+                ax.plot([t[i] for i in clipped], [sent[i] for i in clipped], "x", c="C3", ms=3)
+            ax.set_ylabel(label, fontsize=8)
+            ax.grid(True, alpha=0.3)
+        axes[0].legend(loc="upper right", fontsize=7)
+        axes[0].set_title(f"{run.name}: setpoints (x: clipped by the governor)")
+        axes[-1].set_xlabel("t (s)")
+        save(fig, "setpoints.png")
+    return written

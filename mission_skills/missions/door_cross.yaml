@@ -1,0 +1,94 @@
+# Door crossing, the Imagine2Servo way (the paper's Algorithm 1 followed by a hard-coded skill).
+#
+#   i2s-flight mission mission_skills/missions/door_cross.yaml     # embedded SITL (make fly)
+#
+# Copy this file to write your own mission. The whole file is validated before anything is
+# sent to the vehicle; an error names file:line, the field and the value, e.g.
+#   door_cross.yaml:91: steps[3].forward.speed_m_s: must be > 0, got -1.0
+# Unknown fields are errors, so a typo never silently falls back to a default.
+#
+# Units are in the names: _m metres, _m_s metres per second, _deg degrees, _s seconds.
+# Altitudes are above home (where the vehicle armed); "down" is positive downwards (NED).
+
+name: door_cross                # used in the run folder name: runs/<timestamp>_door_cross/
+description: >-
+  Take off in front of a door (about 2 m tall), let the foresight model imagine the
+  views that lead up to the door and servo through them, then fly straight through.
+
+# How to reach the autopilot. The command line's --connect overrides it.
+# SITL and PX4 SITL: udpin://0.0.0.0:14540. A real drone over a telemetry radio or the
+# flight controller's USB port: serial:///dev/ttyACM0:921600 (or the companion's UART).
+vehicle:
+  connection: udpin://0.0.0.0:14540
+  autopilot: mavlink            # mavlink (pymavlink; PX4 and ArduPilot) or mavsdk (PX4)
+  connect_timeout_s: 30
+
+# The subgoal generator. "oracle" renders the privileged simulator view a little way along
+# the path through the door: SITL only, it needs no model. On a real drone use the
+# fine-tuned InstructPix2Pix model, e.g.
+#   backend: ip2p
+#   options: {checkpoint: /path/to/door_cross_ip2p, steps: 100, image_guidance: 1.5, text_guidance: 7.5}
+# or a model served on another machine (backend: remote).
+foresight:
+  backend: oracle
+  options: {}
+
+# The safety governor's limits (i2s_flight/safety.py). Every setpoint passes the governor;
+# anything left out keeps its default. The mission is refused if a step asks for more
+# than these allow (e.g. a forward speed above max_speed_xy_m_s).
+safety:
+  max_speed_xy_m_s: 0.5         # the RTVS speed cap of the authors' PyBullet code
+  max_speed_up_m_s: 0.5
+  max_speed_down_m_s: 0.5
+  max_yaw_rate_rad_s: 0.8       # ~46 deg/s
+  max_accel_m_s2: 1.5           # how fast the commanded velocity may change
+  geofence_radius_m: 15.0       # horizontal circle around home
+  min_alt_m: 0.3                # floor (only once in the air); takeoff and land pass
+  max_alt_m: 3.0                # ceiling: well above the 2 m door, below an indoor roof
+  fence_margin_m: 0.5           # outward motion stops this far inside a fence
+
+# The onboard camera. zenoh_stream reads the SITL's camera (and a real drone's, if a
+# publisher on the drone puts frames on Zenoh); opencv reads V4L2/GStreamer/RTSP.
+# 256x256 is the image size the foresight model was trained on (the paper's setting).
+camera:
+  backend: zenoh_stream
+  width: 256
+  height: 256
+  fps: 30
+  mount:
+    pitch_up_deg: 0.0           # level, looking forward
+    offset_frd_m: [0.1, 0.0, 0.0]
+
+steps:
+  # 1. Arm and climb to about 1.2 m, roughly mid-height of a 2 m door, so that the door
+  #    frame fills the view. Must lie inside the governor's altitude band
+  #    [min_alt_m + fence_margin_m, max_alt_m - fence_margin_m] = [0.8, 2.5] m.
+  - skill: takeoff
+    alt_m: 1.2
+
+  # 2. Let the vehicle settle (and the image stop wobbling) before servoing.
+  - skill: hold
+    duration_s: 2.0
+
+  # 3. Algorithm 1: imagine a subgoal image from the current view and the prompt, servo
+  #    until the photometric error is below eps_phi, imagine the next one; stop when two
+  #    successive subgoals differ by less than eps_p (the foresight "has arrived": the
+  #    doorway is right ahead) or after subgoal_budget subgoals.
+  - skill: imagine_servo
+    prompt: "cross the door"    # the prompt the foresight model was fine-tuned with
+    eps_phi: 650                # photometric error sum((I - I*)^2) / (H * W), uint8 RGB;
+                                # 650 as in the authors' PyBullet code (RTVS used 500)
+    eps_p: 200                  # MSE between successive subgoals (authors' code: 200)
+    subgoal_budget: 12          # at most this many subgoals (the paper's sequences: 9 frames)
+    servo_max_steps: 300        # control steps per subgoal before imagining the next one
+    controller: rtvs            # the paper's IBVS controller; also ibvs, lm, photometric, cam-axis
+    timeout_s: 180              # the whole step; on timeout the mission holds, then lands
+
+  # 4. The hard-coded skill: fly straight through the door. 2 m clears the frame and the
+  #    drone's own length; 0.5 m/s is slow enough to stop if something goes wrong.
+  - skill: forward
+    distance_m: 2.0
+    speed_m_s: 0.5
+
+  # 5. Land on the other side and wait until the autopilot reports landed.
+  - skill: land

@@ -1,0 +1,682 @@
+"""Mission YAML -> a validated :class:`Mission`; every error names file, line, field and value.
+
+A mission is checked completely before anything is sent to a vehicle::
+
+    mission = load_mission("mission_skills/missions/door_cross.yaml")
+    for i, step in enumerate(mission.steps):
+        print(mission.where(("steps", i)), step.skill)
+
+Errors are :class:`MissionError` with one line per problem, e.g.::
+
+    door_cross.yaml:12: steps[3].forward.speed_m_s: must be > 0, got -1.0
+
+Three layers of checks, all reported with ``file:line``:
+
+1. YAML syntax and duplicate keys (PyYAML marks).
+2. Structure and types (pydantic v2, strict: no ``"0.5"`` for a number, no unknown fields,
+   no NaN/inf; steps are a union discriminated on ``skill:``).
+3. Meaning (:meth:`Mission._check_meaning`): speeds within the safety limits, the takeoff
+   altitude inside the altitude band, motion only between a takeoff and a land/rtl, the
+   mission ends on the ground, ``imagine_servo`` has a ``foresight:`` section.
+
+Backend names (autopilot, camera, foresight, controller) are checked by the runtime's
+registries, which this module does not import.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import types
+import typing
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from i2s_flight.frames import CameraMount
+from i2s_flight.safety import SafetyLimits, SafetyLimitsError
+from i2s_flight.types import Intrinsics
+
+MISSIONS_DIR = Path(__file__).with_name("missions")
+"""Where the shipped missions live (``door_cross.yaml``, ...)."""
+
+Loc = tuple[str | int, ...]
+
+PosFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+PosInt = Annotated[int, Field(gt=0)]
+Name = Annotated[str, Field(min_length=1, pattern=r"^\S+$")]
+
+_CONNECTION_RE = re.compile(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$")
+
+
+class MissionError(ValueError):
+    """A mission file that can't be flown. ``issues`` holds one ``file:line: ...`` per problem."""
+
+    def __init__(self, issues: Sequence[str]) -> None:
+        self.issues = tuple(issues)
+        super().__init__("\n".join(self.issues))
+
+
+class _LocatedIssues(ValueError):
+    """Raised inside validators to report problems at their own locations."""
+
+    def __init__(self, issues: Sequence[tuple[Loc, str]]) -> None:
+        self.issues = tuple(issues)
+        super().__init__("; ".join(f"{format_loc(loc)}: {msg}" for loc, msg in self.issues))
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+# ---------------------------------------------------------------------------- sections
+
+
+class VehicleConfig(_Model):
+    """How to reach the autopilot. Leave out to take it from the command line."""
+
+    connection: str | None = None
+    """MAVSDK-style URL: ``udpin://0.0.0.0:14540``, ``udpout://host:port``,
+    ``tcpout://host:port``, ``serial:///dev/ttyACM0:921600``."""
+    autopilot: Name = "mavlink"
+    """Autopilot backend by registry name (``mavlink`` = pymavlink, ``mavsdk``)."""
+    connect_timeout_s: PosFloat = 30.0
+
+    @field_validator("connection")
+    @classmethod
+    def _connection_url(cls, v: str | None) -> str | None:
+        if v is not None and not _CONNECTION_RE.match(v):
+            raise ValueError(
+                "expected scheme://address with scheme udpin, udpout, tcpin, tcpout or "
+                f"serial (e.g. udpin://0.0.0.0:14540), got {v!r}"
+            )
+        return v
+
+
+class ForesightConfig(_Model):
+    """The subgoal generator: a registry name and the options its factory takes."""
+
+    backend: Name
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+class SafetyOverrides(_Model):
+    """Any :class:`i2s_flight.safety.SafetyLimits` field; the rest keep their defaults."""
+
+    max_speed_xy_m_s: PosFloat | None = None
+    max_speed_up_m_s: PosFloat | None = None
+    max_speed_down_m_s: PosFloat | None = None
+    max_yaw_rate_rad_s: PosFloat | None = None
+    max_accel_m_s2: PosFloat | None = None
+    max_yaw_accel_rad_s2: PosFloat | None = None
+    geofence_radius_m: PosFloat | None = None
+    min_alt_m: NonNegFloat | None = None
+    max_alt_m: PosFloat | None = None
+    fence_margin_m: NonNegFloat | None = None
+
+    def limits(self, base: SafetyLimits | None = None) -> SafetyLimits:
+        """``base`` (default: the governor's defaults) with these overrides applied."""
+        return dataclasses.replace(base or SafetyLimits(), **self.model_dump(exclude_none=True))
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SafetyOverrides:
+        try:
+            self.limits()
+        except SafetyLimitsError as e:
+            raise _LocatedIssues([((e.field,), f"{e.expected}, got {e.value!r}")]) from None
+        return self
+
+
+class IntrinsicsConfig(_Model):
+    fx: PosFloat
+    fy: PosFloat
+    cx: float
+    cy: float
+
+
+class MountConfig(_Model):
+    """Camera on the body: pitched up from level (deg), offset in body FRD (m)."""
+
+    pitch_up_deg: Annotated[float, Field(ge=-90, le=90)] = 0.0
+    offset_frd_m: Annotated[list[float], Field(min_length=3, max_length=3)] = Field(
+        default_factory=lambda: [0.1, 0.0, 0.0]
+    )
+
+    def mount(self) -> CameraMount:
+        x, y, z = self.offset_frd_m
+        return CameraMount(pitch_up_deg=self.pitch_up_deg, offset_frd_m=(x, y, z))
+
+
+class CameraConfig(_Model):
+    """The onboard camera: backend by registry name, image size, rate, optics, mount."""
+
+    backend: Name = "zenoh_stream"
+    options: dict[str, Any] = Field(default_factory=dict)
+    width: PosInt = 256
+    height: PosInt = 256
+    fps: PosFloat = 30.0
+    vfov_deg: Annotated[float, Field(gt=0, lt=180)] | None = None
+    """Vertical field of view; or give ``intrinsics``; or neither (the stream carries K)."""
+    intrinsics: IntrinsicsConfig | None = None
+    mount: MountConfig = Field(default_factory=MountConfig)
+
+    @model_validator(mode="after")
+    def _one_optics(self) -> CameraConfig:
+        if self.vfov_deg is not None and self.intrinsics is not None:
+            raise _LocatedIssues([(("vfov_deg",), "give vfov_deg or intrinsics, not both")])
+        return self
+
+    def camera_intrinsics(self) -> Intrinsics | None:
+        """K from ``intrinsics`` or ``vfov_deg``; None when the camera supplies its own."""
+        if self.intrinsics is not None:
+            k = self.intrinsics
+            return Intrinsics(k.fx, k.fy, k.cx, k.cy, self.width, self.height)
+        if self.vfov_deg is not None:
+            return Intrinsics.from_fov(self.width, self.height, self.vfov_deg)
+        return None
+
+
+# ---------------------------------------------------------------------------- skills
+
+
+class _Step(_Model):
+    """Base of the skill steps; ``skill`` is the discriminator."""
+
+
+class Takeoff(_Step):
+    """Arm, climb to ``alt_m`` above home (None: the autopilot's takeoff altitude)."""
+
+    skill: Literal["takeoff"]
+    alt_m: PosFloat | None = None
+    timeout_s: PosFloat = 30.0
+
+
+class Hold(_Step):
+    """Hover in place for ``duration_s``."""
+
+    skill: Literal["hold"]
+    duration_s: PosFloat
+
+
+class Goto(_Step):
+    """Fly a relative offset: ``north_m/east_m/down_m`` (NED) or ``forward_m/right_m/down_m``
+    (body, yaw-aligned at the start of the step)."""
+
+    skill: Literal["goto"]
+    north_m: float | None = None
+    east_m: float | None = None
+    forward_m: float | None = None
+    right_m: float | None = None
+    down_m: float | None = None
+    speed_m_s: PosFloat = 0.5
+    acceptance_m: PosFloat = 0.15
+    timeout_s: PosFloat | None = None
+    """None: twice the straight-line time plus 10 s."""
+
+    @model_validator(mode="after")
+    def _one_frame(self) -> Goto:
+        ned = [k for k in ("north_m", "east_m") if getattr(self, k) is not None]
+        body = [k for k in ("forward_m", "right_m") if getattr(self, k) is not None]
+        if ned and body:
+            raise _LocatedIssues(
+                [
+                    (
+                        (body[0],),
+                        "use north_m/east_m/down_m (NED) or forward_m/right_m/down_m (body), "
+                        f"not both; got {', '.join(ned + body)}",
+                    )
+                ]
+            )
+        if not ned and not body and self.down_m is None:
+            raise ValueError(
+                "needs an offset: north_m/east_m/down_m (NED) or forward_m/right_m/down_m (body)"
+            )
+        return self
+
+    @property
+    def frame(self) -> Literal["ned", "body_frd"]:
+        return "body_frd" if self.forward_m is not None or self.right_m is not None else "ned"
+
+    @property
+    def offset_m(self) -> tuple[float, float, float]:
+        """The offset in :attr:`frame`: (north, east, down) or (forward, right, down)."""
+        if self.frame == "body_frd":
+            return (self.forward_m or 0.0, self.right_m or 0.0, self.down_m or 0.0)
+        return (self.north_m or 0.0, self.east_m or 0.0, self.down_m or 0.0)
+
+    @property
+    def effective_timeout_s(self) -> float:
+        if self.timeout_s is not None:
+            return self.timeout_s
+        return 2.0 * math.dist((0.0, 0.0, 0.0), self.offset_m) / self.speed_m_s + 10.0
+
+
+class Yaw(_Step):
+    """Turn by ``angle_deg`` (positive: clockwise seen from above, as NED yaw) at ``rate_deg_s``."""
+
+    skill: Literal["yaw"]
+    angle_deg: Annotated[float, Field(ge=-360, le=360)]
+    rate_deg_s: PosFloat = 30.0
+    timeout_s: PosFloat | None = None
+    """None: twice the turn time plus 5 s."""
+
+    @property
+    def effective_timeout_s(self) -> float:
+        if self.timeout_s is not None:
+            return self.timeout_s
+        return 2.0 * abs(self.angle_deg) / self.rate_deg_s + 5.0
+
+
+class ImagineServo(_Step):
+    """The paper's Algorithm 1: imagine a subgoal, servo to it, repeat until the foresight
+    "has arrived" (two successive subgoals closer than ``eps_p``) or the budget is spent."""
+
+    skill: Literal["imagine_servo"]
+    prompt: Annotated[str, Field(min_length=1)]
+    eps_p: PosFloat = 200.0
+    """Successive-subgoal difference: MSE over pixels and channels of uint8 RGB."""
+    eps_phi: PosFloat = 650.0
+    """Photometric error ``sum (I - I*)^2 / (H * W)`` under which a subgoal is reached."""
+    subgoal_budget: PosInt = 12
+    timeout_s: PosFloat = 180.0
+    controller: Name = "rtvs"
+    controller_options: dict[str, Any] = Field(default_factory=dict)
+    servo_max_steps: PosInt = 300
+    """Control steps per subgoal before moving on to the next one."""
+
+    @field_validator("prompt")
+    @classmethod
+    def _prompt_not_blank(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError(f"must not be blank, got {v!r}")
+        return v.strip()
+
+
+class Forward(_Step):
+    """The hard-coded crossing: fly ``distance_m`` straight ahead at ``speed_m_s``."""
+
+    skill: Literal["forward"]
+    distance_m: PosFloat
+    speed_m_s: PosFloat
+    timeout_s: PosFloat | None = None
+    """None: twice the nominal time plus 10 s."""
+
+    @property
+    def effective_timeout_s(self) -> float:
+        if self.timeout_s is not None:
+            return self.timeout_s
+        return 2.0 * self.distance_m / self.speed_m_s + 10.0
+
+
+class Land(_Step):
+    """Land where the vehicle is and wait until it reports landed."""
+
+    skill: Literal["land"]
+    timeout_s: PosFloat = 60.0
+
+
+class Rtl(_Step):
+    """Return to home and land there."""
+
+    skill: Literal["rtl"]
+    timeout_s: PosFloat = 120.0
+
+
+Step = Annotated[
+    Takeoff | Hold | Goto | Yaw | ImagineServo | Forward | Land | Rtl,
+    Field(discriminator="skill"),
+]
+SKILLS: dict[str, type[_Step]] = {
+    "takeoff": Takeoff,
+    "hold": Hold,
+    "goto": Goto,
+    "yaw": Yaw,
+    "imagine_servo": ImagineServo,
+    "forward": Forward,
+    "land": Land,
+    "rtl": Rtl,
+}
+"""Skill name (the ``skill:`` value) -> its step model."""
+
+
+# ---------------------------------------------------------------------------- mission
+
+
+class Mission(_Model):
+    """A validated mission. Build with :func:`load_mission` (file:line errors) or
+    :func:`parse_mission`; ``Mission.model_validate(dict)`` runs the same checks."""
+
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")]
+    description: str = ""
+    vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
+    foresight: ForesightConfig | None = None
+    safety: SafetyOverrides = Field(default_factory=SafetyOverrides)
+    camera: CameraConfig = Field(default_factory=CameraConfig)
+    steps: Annotated[list[Step], Field(min_length=1)]
+
+    _source: str = PrivateAttr(default="<mission>")
+    _root: yaml.Node | None = PrivateAttr(default=None)
+
+    @property
+    def limits(self) -> SafetyLimits:
+        """The governor's limits for this mission (defaults with ``safety:`` applied)."""
+        return self.safety.limits()
+
+    def where(self, loc: Loc) -> str:
+        """``file:line`` of a location such as ``("steps", 2)``, for runtime messages."""
+        line = _line_of(self._root, loc)
+        return f"{self._source}:{line}" if line is not None else self._source
+
+    @model_validator(mode="after")
+    def _check_meaning(self) -> Mission:
+        issues = list(self._meaning_issues())
+        if issues:
+            raise _LocatedIssues(issues)
+        return self
+
+    def _meaning_issues(self) -> typing.Iterator[tuple[Loc, str]]:
+        lim = self.limits
+        airborne = False
+        for i, step in enumerate(self.steps):
+            at: Loc = ("steps", i, step.skill)
+            # 1. Flight phase: motion only in the air; the mission ends on the ground.
+            if isinstance(step, Takeoff):
+                if airborne:
+                    yield at, "takeoff while already in the air (no land/rtl before it)"
+                airborne = True
+            elif isinstance(step, Land | Rtl):
+                if not airborne:
+                    yield at, f"{step.skill} while on the ground (no takeoff before it)"
+                airborne = False
+            elif not airborne:
+                yield at, f"{step.skill} needs the vehicle in the air: add a takeoff step first"
+            # 2. Values the governor would clip or refuse.
+            if isinstance(step, Takeoff) and step.alt_m is not None:
+                lo, hi = lim.min_alt_m + lim.fence_margin_m, lim.max_alt_m - lim.fence_margin_m
+                if not lo <= step.alt_m <= hi:
+                    yield (
+                        (*at, "alt_m"),
+                        f"must lie in the altitude band the governor allows, [{lo:g}, {hi:g}] m "
+                        f"(safety min_alt_m/max_alt_m minus fence_margin_m), got {step.alt_m!r}",
+                    )
+            if isinstance(step, Goto | Forward) and step.speed_m_s > lim.max_speed_xy_m_s:
+                yield (
+                    (*at, "speed_m_s"),
+                    f"exceeds safety.max_speed_xy_m_s ({lim.max_speed_xy_m_s:g}), "
+                    f"got {step.speed_m_s!r}",
+                )
+            if isinstance(step, Yaw):
+                max_deg_s = math.degrees(lim.max_yaw_rate_rad_s)
+                if step.rate_deg_s > max_deg_s + 1e-9:
+                    yield (
+                        (*at, "rate_deg_s"),
+                        f"exceeds safety.max_yaw_rate_rad_s ({lim.max_yaw_rate_rad_s:g} rad/s = "
+                        f"{max_deg_s:.1f} deg/s), got {step.rate_deg_s!r}",
+                    )
+            if isinstance(step, ImagineServo) and self.foresight is None:
+                yield at, "needs a 'foresight:' section (backend: ..., options: ...) in the mission"
+        if airborne:
+            last = len(self.steps) - 1
+            yield ("steps", last), "the mission ends in the air: add a land or rtl step"
+
+
+# ---------------------------------------------------------------------------- loading
+
+
+def shipped_mission(name: str) -> Path:
+    """Path of a mission shipped with the package, by name (``door_cross``)."""
+    path = MISSIONS_DIR / f"{name}.yaml"
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in MISSIONS_DIR.glob("*.yaml")))
+        raise MissionError([f"no shipped mission {name!r}; shipped: {known}"])
+    return path
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and validate a mission file; raises :class:`MissionError` (file:line: ...)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise MissionError([f"{path}: cannot read the mission file: {e}"]) from None
+    return parse_mission(text, source=str(path))
+
+
+def parse_mission(text: str, source: str = "<string>") -> Mission:
+    """Validate mission YAML text; ``source`` names it in errors."""
+    root, data = _compose(text, source)
+    if root is None:
+        raise MissionError([f"{source}:1: the mission file is empty"])
+    if not isinstance(data, dict):
+        kind = type(data).__name__
+        raise MissionError(
+            [f"{source}:{_line(root)}: a mission is a mapping (name:, steps:, ...), got a {kind}"]
+        )
+    try:
+        mission = Mission.model_validate(data)
+    except ValidationError as e:
+        raise MissionError(_format_errors(e, root, source)) from None
+    mission._source = source
+    mission._root = root
+    return mission
+
+
+def _line(node: yaml.Node) -> int:
+    return node.start_mark.line + 1
+
+
+def _compose(text: str, source: str) -> tuple[yaml.Node | None, Any]:
+    """YAML -> (node tree with line marks, plain data); syntax errors with file:line."""
+    loader = yaml.SafeLoader(text)
+    try:
+        root = loader.get_single_node()
+        if root is None:
+            return None, None
+        dupes = list(_duplicate_keys(root))
+        if dupes:
+            raise MissionError(
+                [
+                    f"{source}:{_line(k)}: duplicate key {k.value!r} (first at line {first})"
+                    for k, first in dupes
+                ]
+            )
+        return root, loader.construct_document(root)
+    except yaml.MarkedYAMLError as e:
+        mark = e.problem_mark or e.context_mark
+        line = mark.line + 1 if mark is not None else 1
+        what = e.problem or e.context or "invalid YAML"
+        if e.context and e.problem:
+            ctx_line = f" at line {e.context_mark.line + 1}" if e.context_mark else ""
+            what = f"{e.problem} ({e.context}{ctx_line})"
+        raise MissionError([f"{source}:{line}: YAML syntax error: {what}"]) from None
+    except yaml.YAMLError as e:
+        raise MissionError([f"{source}:1: YAML error: {e}"]) from None
+    finally:
+        loader.dispose()
+
+
+def _duplicate_keys(node: yaml.Node) -> typing.Iterator[tuple[yaml.ScalarNode, int]]:
+    if isinstance(node, yaml.MappingNode):
+        seen: dict[str, int] = {}
+        for k, v in node.value:
+            if isinstance(k, yaml.ScalarNode) and k.value != "<<":
+                if k.value in seen:
+                    yield k, seen[k.value]
+                else:
+                    seen[k.value] = _line(k)
+            yield from _duplicate_keys(v)
+    elif isinstance(node, yaml.SequenceNode):
+        for item in node.value:
+            yield from _duplicate_keys(item)
+
+
+def _node_at(root: yaml.Node | None, loc: Loc) -> yaml.Node | None:
+    """The deepest node along ``loc``; elements not in the YAML (union tags) are skipped."""
+    node = root
+    for el in loc:
+        if isinstance(node, yaml.MappingNode) and isinstance(el, str):
+            for k, v in node.value:
+                if isinstance(k, yaml.ScalarNode) and k.value == el:
+                    node = v
+                    break
+        elif isinstance(node, yaml.SequenceNode) and isinstance(el, int):
+            if 0 <= el < len(node.value):
+                node = node.value[el]
+            else:
+                break
+    return node
+
+
+def _key_node_at(root: yaml.Node | None, loc: Loc) -> yaml.Node | None:
+    """For an unknown field: the key node itself (its value may be on another line)."""
+    parent = _node_at(root, loc[:-1])
+    if isinstance(parent, yaml.MappingNode):
+        for k, _ in parent.value:
+            if isinstance(k, yaml.ScalarNode) and k.value == loc[-1]:
+                return k
+    return parent
+
+
+def _line_of(root: yaml.Node | None, loc: Loc) -> int | None:
+    node = _node_at(root, loc)
+    return _line(node) if node is not None else None
+
+
+def format_loc(loc: Loc) -> str:
+    """``("steps", 3, "forward", "speed_m_s")`` -> ``steps[3].forward.speed_m_s``."""
+    out = ""
+    for el in loc:
+        if isinstance(el, int):
+            out += f"[{el}]"
+        else:
+            out += f".{el}" if out else str(el)
+    return out or "(mission)"
+
+
+def _unwrap(annotation: Any) -> Any:
+    """``X | None`` / ``Annotated[X, ...]`` / ``list[X]`` -> X (for field lookups)."""
+    while True:
+        origin = typing.get_origin(annotation)
+        args = typing.get_args(annotation)
+        if origin is Annotated:
+            annotation = args[0]
+        elif origin in (typing.Union, types.UnionType):
+            rest = [a for a in args if a is not type(None)]
+            if len(rest) != 1:
+                return annotation
+            annotation = rest[0]
+        elif origin is list:
+            annotation = args[0]
+        else:
+            return annotation
+
+
+def _model_at(loc: Loc) -> type[BaseModel] | None:
+    """The model class whose field ``loc[-1]`` is, walking from :class:`Mission`."""
+    cls: Any = Mission
+    for el in loc[:-1]:
+        if isinstance(el, int):
+            continue
+        if isinstance(el, str) and el in SKILLS:
+            cls = SKILLS[el]
+            continue
+        if isinstance(cls, type) and issubclass(cls, BaseModel) and el in cls.model_fields:
+            cls = _unwrap(cls.model_fields[el].annotation)
+        else:
+            return None
+    return cls if isinstance(cls, type) and issubclass(cls, BaseModel) else None
+
+
+_TYPE_NAMES = {
+    "float_type": "a number",
+    "float_parsing": "a number",
+    "int_type": "an integer",
+    "int_parsing": "an integer",
+    "int_from_float": "an integer",
+    "string_type": "a string",
+    "bool_type": "true or false",
+    "dict_type": "a mapping",
+    "list_type": "a list",
+    "model_type": "a mapping",
+    "model_attributes_type": "a mapping",
+}
+
+
+def _num(x: Any) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+def _message(err: Any) -> str:
+    t, ctx, value = err["type"], err.get("ctx") or {}, err.get("input")
+    if t == "missing":
+        return "required field is missing"
+    if t == "extra_forbidden":
+        model = _model_at(tuple(err["loc"]))
+        allowed = f" (allowed: {', '.join(model.model_fields)})" if model else ""
+        return f"unknown field{allowed}"
+    if t == "union_tag_invalid":
+        return f"unknown skill {ctx.get('tag')!r}; known skills: {', '.join(SKILLS)}"
+    if t == "union_tag_not_found":
+        return f"a step needs a 'skill:' key; known skills: {', '.join(SKILLS)}"
+    if t in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        op, bound = {
+            "greater_than": (">", "gt"),
+            "greater_than_equal": (">=", "ge"),
+            "less_than": ("<", "lt"),
+            "less_than_equal": ("<=", "le"),
+        }[t]
+        return f"must be {op} {_num(ctx[bound])}, got {value!r}"
+    if t == "finite_number":
+        return f"must be a finite number, got {value!r}"
+    loc = tuple(err["loc"])
+    if t in ("model_type", "model_attributes_type") and len(loc) == 2 and loc[0] == "steps":
+        return f"a step is a mapping such as '- skill: takeoff', got {value!r}"
+    if t in _TYPE_NAMES:
+        return f"expected {_TYPE_NAMES[t]}, got {value!r} ({type(value).__name__})"
+    if t == "literal_error":
+        return f"expected {ctx.get('expected')}, got {value!r}"
+    if t == "string_too_short":
+        return f"must not be empty, got {value!r}"
+    if t in ("too_short", "too_long"):
+        return f"{err['msg'].replace('List', 'list')}, got {value!r}"
+    if t == "string_pattern_mismatch":
+        return f"must match {ctx.get('pattern')}, got {value!r}"
+    if t == "value_error":
+        return str(err["msg"]).removeprefix("Value error, ")
+    return f"{err['msg']}, got {value!r}"
+
+
+def _format_errors(e: ValidationError, root: yaml.Node, source: str) -> list[str]:
+    issues: list[tuple[int, str]] = []
+    for err in e.errors():
+        loc: Loc = tuple(err["loc"])
+        located = (err.get("ctx") or {}).get("error")
+        if err["type"] == "value_error" and isinstance(located, _LocatedIssues):
+            for sub_loc, msg in located.issues:
+                full = loc + sub_loc
+                issues.append(_issue(root, full, msg, source, key=False))
+            continue
+        key = err["type"] == "extra_forbidden"
+        issues.append(_issue(root, loc, _message(err), source, key=key))
+    issues.sort(key=lambda x: x[0])
+    return [msg for _, msg in issues]
+
+
+def _issue(root: yaml.Node, loc: Loc, msg: str, source: str, key: bool) -> tuple[int, str]:
+    node = _key_node_at(root, loc) if key else _node_at(root, loc)
+    line = _line(node) if node is not None else 1
+    # A union tag names the skill in the path; YAML has it as `skill:`, the path keeps it.
+    return line, f"{source}:{line}: {format_loc(loc)}: {msg}"

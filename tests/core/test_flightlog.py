@@ -1,0 +1,217 @@
+"""Flight log and run folder: a killed writer keeps its log; plots and images come out."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from datetime import datetime
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from i2s_flight.flightlog import FlightLog, RunFolder, plot_run, read_log
+from i2s_flight.safety import SafetyLimits, VehicleSnapshot, govern
+from i2s_flight.types import BodyVelocityCommand, Twist
+
+WRITER = textwrap.dedent(
+    """\
+    import sys, time
+    from i2s_flight.flightlog import FlightLog
+
+    log = FlightLog(sys.argv[1], fsync_every=0)  # no fsync: flushing alone must survive a kill
+    for i in range(300):
+        log.event("tick", i=i)
+    print("ready", flush=True)  # 300 ticks were written: all of them must survive the kill
+    if sys.argv[2] == "idle":
+        time.sleep(60)  # nothing more is written: no later write can push a buffer out
+    i = 0
+    while True:  # busy: keep writing long lines until killed
+        log.write("telemetry", i=i, pad="x" * 5000)
+        i += 1
+    """
+)
+
+
+def _run_and_kill(path: Path, mode: str, min_size: int) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(path), mode],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line.strip() == "ready", proc.stderr.read() if proc.stderr else ""
+        deadline = time.monotonic() + 5.0
+        while path.stat().st_size < min_size and time.monotonic() < deadline:
+            time.sleep(0.005)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+
+
+@pytest.mark.parametrize("mode", ["idle", "busy"])
+def test_a_killed_writer_leaves_a_readable_log_up_to_the_kill(tmp_path: Path, mode: str) -> None:
+    path = tmp_path / "flight.jsonl"
+    _run_and_kill(path, mode, min_size=300_000 if mode == "busy" else 0)
+    records = read_log(path)
+    assert records[0]["kind"] == "event" and records[0]["message"] == "log opened"
+    ticks = [r["i"] for r in records if r.get("message") == "tick"]
+    assert ticks == list(range(300))
+    tel = [r["i"] for r in records if r["kind"] == "telemetry"]
+    assert tel == list(range(len(tel)))  # no gap, no duplicate
+    assert (len(tel) > 0) == (mode == "busy")
+    assert all(isinstance(r["t_s"], float) for r in records)
+
+
+def test_truncated_last_line_is_dropped_but_a_bad_middle_line_raises(tmp_path: Path) -> None:
+    path = tmp_path / "log.jsonl"
+    with FlightLog(path) as log:
+        log.event("a")
+        log.event("b")
+    with open(path, "ab") as f:
+        f.write(b'{"t_s": 1.0, "kind": "event", "mess')  # the writer died here
+    assert [r["message"] for r in read_log(path)] == ["log opened", "a", "b"]
+    # Something after the broken line: it is no longer a truncated tail but corruption.
+    with open(path, "ab") as f:
+        f.write(b'\n{"t_s": 2.0, "kind": "event", "message": "c"}\n')
+    with pytest.raises(ValueError, match=r"log.jsonl:4: not a JSON object line"):
+        read_log(path)
+    # A UTF-8 sequence cut by the kill.
+    path2 = tmp_path / "log2.jsonl"
+    path2.write_bytes(b'{"t_s": 0.0, "kind": "event", "message": "ok"}\n{"message": "\xc3')
+    assert read_log(path2) == [{"t_s": 0.0, "kind": "event", "message": "ok"}]
+
+
+def test_records_and_helpers(tmp_path: Path) -> None:
+    t = [10.0]
+    with FlightLog(tmp_path / "f.jsonl", clock=lambda: t[0], fsync_every=1) as log:
+        cmd = BodyVelocityCommand(np.array([3.0, 0.0, 0.0]), math.nan, source="rtvs")
+        veh = VehicleSnapshot(np.array([1.0, 2.0, -1.5]), 0.1, np.zeros(3), True)
+        res = govern(cmd, None, 0.05, veh, SafetyLimits())
+        t[0] = 10.5
+        log.setpoint(cmd, res)
+        log.telemetry(veh, t_s=11.0)
+        log.servo(
+            step=3,
+            subgoal=1,
+            photometric_error=812.5,
+            twist=Twist(np.array([0.3, 0.0, 0.4]), np.array([0.0, 0.1, 0.0])),
+            horizon=6,
+        )
+        log.skill("forward", "start", index=3)
+        try:
+            raise RuntimeError("boom")
+        except RuntimeError as e:
+            log.fault("servo crashed", exc=e)
+        with pytest.raises(ValueError, match="kind must be one of"):
+            log.write("nonsense")
+        with pytest.raises(ValueError, match="reserved"):
+            log.write("event", kind="x")
+    with pytest.raises(ValueError, match="write after close"):
+        log.event("late")
+
+    recs = read_log(tmp_path / "f.jsonl")
+    assert [r["kind"] for r in recs] == [
+        "event",
+        "setpoint",
+        "telemetry",
+        "servo",
+        "skill",
+        "fault",
+    ]
+    sp = recs[1]
+    assert sp["t_s"] == 10.5
+    assert sp["requested"] == {"v_body_frd_m_s": [3.0, 0.0, 0.0], "yaw_rate_rad_s": "nan"}
+    assert sp["sent"] == {"v_body_frd_m_s": [0.0, 0.0, 0.0], "yaw_rate_rad_s": 0.0}
+    assert sp["reasons"] == ["nan"] and sp["clipped"] is True and sp["source"] == "rtvs"
+    assert recs[2]["t_s"] == 11.0 and recs[2]["p_ned_m"] == [1.0, 2.0, -1.5]
+    assert recs[2]["in_air"] is True
+    sv = recs[3]
+    assert sv["speed_m_s"] == pytest.approx(0.5) and sv["rot_speed_rad_s"] == pytest.approx(0.1)
+    assert sv["frame"] == "camera" and sv["horizon"] == 6
+    assert "RuntimeError: boom" in recs[5]["error"] and "Traceback" in recs[5]["traceback"]
+    assert read_log(tmp_path / "f.jsonl", kinds=["servo", "skill"]) == recs[3:5]
+    # Strict JSON on disk: no NaN literal.
+    for raw in (tmp_path / "f.jsonl").read_text().splitlines():
+        json.loads(raw, parse_constant=lambda c: pytest.fail(f"non-standard constant {c}"))
+
+
+def test_context_manager_logs_the_exception_that_ends_the_run(tmp_path: Path) -> None:
+    with pytest.raises(KeyError), FlightLog(tmp_path / "f.jsonl") as log:
+        raise KeyError("gone")
+    assert log.closed
+    last = read_log(tmp_path / "f.jsonl")[-1]
+    assert last["kind"] == "fault" and "KeyError" in last["error"]
+
+
+def test_run_folder_layout_images_summary(tmp_path: Path) -> None:
+    now = datetime(2025, 1, 2, 3, 4, 5)
+    a = RunFolder(tmp_path / "runs", "door cross/../x", now=now)
+    b = RunFolder(tmp_path / "runs", "door cross/../x", now=now)
+    assert a.path.name == "20250102-030405_door-cross-..-x"
+    assert b.path.name == a.path.name + "_2"
+    assert a.path.parent == tmp_path / "runs"
+
+    rgb = np.zeros((8, 10, 3), np.uint8)
+    rgb[..., 0] = 255  # red
+    rel = a.save_image("subgoals", "000001", rgb)
+    assert rel == Path("images/subgoals/000001.png")
+    back = cv2.imread(str(a.path / rel))
+    assert back is not None
+    assert back.shape == (8, 10, 3) and tuple(back[0, 0]) == (0, 0, 255)  # BGR on disk
+    depth = np.full((4, 4), 1234, np.uint16)
+    rel_d = a.save_image("depth", "d0", depth)
+    back_d = cv2.imread(str(a.path / rel_d), cv2.IMREAD_UNCHANGED)
+    assert back_d is not None and back_d[0, 0] == 1234
+    with pytest.raises(ValueError, match="subfolder must be relative"):
+        a.save_image("../out", "x", rgb)
+    with pytest.raises(ValueError, match="expected HxWx3 uint8"):
+        a.save_image("f", "x", np.zeros((4, 4, 3), np.float32))
+
+    a.write_summary({"crossed": True, "pe_final": np.float64(212.0), "reasons": ("slew",)})
+    assert a.read_summary() == {"crossed": True, "pe_final": 212.0, "reasons": ["slew"]}
+    assert not list(a.path.glob("*.tmp"))
+    log = a.open_log()
+    log.close()
+    assert a.log_path.is_file()
+    assert RunFolder.existing(a.path).name == "door-cross-..-x"
+
+
+def test_plot_run_writes_pngs(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    run = RunFolder(tmp_path, "plot")
+    with run.open_log(clock=lambda: 0.0) as log:
+        step = 0
+        for sub in range(3):
+            for k in range(15):
+                pe = 4000.0 * math.exp(-0.3 * k) + 50
+                tw = Twist(np.array([0.2 * math.exp(-0.2 * k), 0, 0.1]), np.array([0, 0.05, 0]))
+                log.servo(step=step, subgoal=sub, photometric_error=pe, twist=tw)
+                cmd = BodyVelocityCommand(np.array([1.5 if k % 5 == 0 else 0.3, 0, 0]), 0.0)
+                veh = VehicleSnapshot(np.array([0.0, 0.0, -1.0]), 0.0, np.zeros(3), True)
+                log.setpoint(cmd, govern(cmd, None, 0.1, veh, SafetyLimits()), t_s=step * 0.1)
+                step += 1
+    paths = plot_run(run.path)
+    assert {p.name for p in paths} == {"photometric_error.png", "velocity.png", "setpoints.png"}
+    for p in paths:
+        img = cv2.imread(str(p))
+        assert img is not None and img.shape[0] > 100 and img.shape[1] > 100
+        assert img.std() > 5  # not a blank canvas
+    # A log with nothing to plot yields no files and no error.
+    empty = RunFolder(tmp_path, "empty")
+    empty.open_log().close()
+    assert plot_run(empty) == []
