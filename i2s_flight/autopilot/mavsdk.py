@@ -1,0 +1,388 @@
+"""MAVSDK backend: the native 4.x binding (``libcmavsdk``, no ``mavsdk_server``). PX4.
+
+Telemetry arrives as ``TelemetryAsync.subscribe_*()`` async generators, each consumed by
+one task that closes its generator (and so unsubscribes) in ``finally``. The HEARTBEAT
+age and the home position's local coordinates, which the telemetry plugin does not
+expose, come from ``MavlinkDirectAsync``.
+
+MAVSDK differences the app should know about:
+- ``VelocityBodyYawspeed.yawspeed_deg_s`` is deg/s; our command is rad/s (converted here).
+- After the first setpoint MAVSDK resends the last one at 20 Hz by itself, which hides a
+  crashed controller from PX4's offboard-loss failsafe: the app needs its own watchdog.
+- Every action waits for its COMMAND_ACK inside MAVSDK (0.5 s, 3 retries); we add a
+  wall-clock timeout around each and confirm mode changes in the telemetry.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Any, TypeVar
+
+import numpy as np
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+from i2s_flight.autopilot.base import (
+    IN_AIR_STATES,
+    LANDED_ON_GROUND,
+    LANDED_UNKNOWN,
+    AutopilotError,
+    CommandDenied,
+    CommandTimeout,
+    ConnectionTimeout,
+    NotConnected,
+    NotReady,
+    StateTimeout,
+    Telemetry,
+    at_takeoff_height,
+    check_command,
+    wait_for_state,
+)
+from i2s_flight.autopilot.url import ConnectionUrl, parse_url
+from i2s_flight.types import BodyVelocityCommand
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+PROOF_OF_LIFE_S = 0.3  # MAVSDK streams the first setpoint at 20 Hz; let some reach PX4
+MODE_CONFIRM_S = 2.5
+COMMAND_TIMEOUT_S = 5.0  # MAVSDK's own retries end well before this
+_MODE_NAMES = {"RETURN_TO_LAUNCH": "RTL"}  # otherwise MAVSDK's FlightMode names
+
+
+def _mode_name(flight_mode: Any) -> str:
+    name = getattr(flight_mode, "name", str(flight_mode))
+    return _MODE_NAMES.get(name, name)
+
+
+def to_velocity_body_yawspeed(cmd: BodyVelocityCommand) -> VelocityBodyYawspeed:
+    """Our rad/s yaw rate to MAVSDK's deg/s."""
+    fwd, right, down = (float(v) for v in cmd.v_body_frd_m_s)
+    return VelocityBodyYawspeed(fwd, right, down, math.degrees(cmd.yaw_rate_rad_s))
+
+
+class MavsdkAutopilot:
+    """The :class:`~i2s_flight.autopilot.base.Autopilot` protocol over MAVSDK 4.x (PX4).
+
+    ``component_type``: what MAVSDK identifies as (``GROUND_STATION``: sysid 245, compid 190).
+    """
+
+    name = "mavsdk"
+
+    def __init__(
+        self,
+        url: str | ConnectionUrl,
+        *,
+        component_type: ComponentType = ComponentType.GROUND_STATION,
+    ) -> None:
+        self.url = parse_url(url)
+        self._component_type = component_type
+        self._mavsdk: Mavsdk | None = None
+        self._system: Any = None
+        self._telemetry: TelemetryAsync | None = None
+        self._action: ActionAsync | None = None
+        self._offboard: OffboardAsync | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._closed = False
+        self._sysid = 0
+
+        self._stamp_s = math.nan
+        self._p_local = np.full(3, np.nan)
+        self._v_ned = np.full(3, np.nan)
+        self._q = np.full(4, np.nan)
+        self._yaw = math.nan
+        self._armed = False
+        self._mode = "UNKNOWN"
+        self._landed_state = LANDED_UNKNOWN
+        self._in_air = False
+        self._health_ok = False
+        self._home_local: np.ndarray | None = None
+        self._last_heartbeat = -math.inf
+        self._last_position = -math.inf
+
+    # --- link -----------------------------------------------------------------------
+    async def connect(self, timeout_s: float = 10.0) -> None:
+        """1. a Mavsdk instance and connection, 2. ``first_autopilot`` (with a timeout:
+        discovery can otherwise wait forever), 3. plugins, 4. one task per stream."""
+        if self._system is not None:
+            return
+        if self._closed:
+            raise AutopilotError(f"{self.name}: closed; make a new one to reconnect")
+        cfg = Configuration.create_with_component_type(self._component_type)
+        self._mavsdk = Mavsdk(cfg)
+        try:
+            await asyncio.wait_for(self._mavsdk.add_any_connection(self.url.mavsdk), timeout_s)
+            system = await asyncio.wait_for(
+                self._mavsdk.first_autopilot(timeout_s=timeout_s), timeout_s + 1.0
+            )
+        except MavsdkConnectionError as e:
+            await self.close()
+            raise AutopilotError(f"cannot open {self.url}: {e}") from e
+        except TimeoutError:
+            system = None
+        if system is None:
+            await self.close()
+            raise ConnectionTimeout(str(self.url), timeout_s)
+        self._system = system
+        self._sysid = await system.get_system_id()
+        self._last_heartbeat = time.monotonic()  # first_autopilot returned on a HEARTBEAT
+        tel = self._telemetry = TelemetryAsync(system)
+        self._action = ActionAsync(system)
+        self._offboard = OffboardAsync(system)
+        direct = MavlinkDirectAsync(system)
+        self._tasks = [
+            self._consume(tel.subscribe_position_velocity_ned(), self._on_position),
+            self._consume(tel.subscribe_attitude_quaternion(), self._on_quaternion),
+            self._consume(tel.subscribe_armed(), self._on_armed),
+            self._consume(tel.subscribe_flight_mode(), self._on_flight_mode),
+            self._consume(tel.subscribe_landed_state(), self._on_landed_state),
+            self._consume(tel.subscribe_in_air(), self._on_in_air),
+            self._consume(tel.subscribe_health_all_ok(), self._on_health),
+            self._consume(direct.subscribe_message("HEARTBEAT"), self._on_heartbeat),
+            self._consume(direct.subscribe_message("HOME_POSITION"), self._on_home),
+        ]
+        log.info(
+            "connected to %s: system %d (MAVSDK %s)",
+            self.url,
+            self._sysid,
+            await self._mavsdk.version(),
+        )
+
+    def _consume(
+        self, stream: AsyncIterator[T], on_item: Callable[[T], None]
+    ) -> asyncio.Task[None]:
+        async def run() -> None:
+            gen: Any = stream
+            try:
+                async for item in gen:
+                    on_item(item)
+            except asyncio.CancelledError:
+                raise
+            except Exception:  # a broken stream must not take the others down
+                log.exception("MAVSDK stream %s ended", getattr(on_item, "__name__", on_item))
+            finally:
+                with contextlib.suppress(Exception):
+                    await gen.aclose()  # unsubscribes (the generator's finally)
+
+        return asyncio.create_task(run(), name=f"mavsdk-{getattr(on_item, '__name__', 'stream')}")
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for task in self._tasks:
+            task.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        self._tasks = []
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()  # plugins are destroyed with their system
+
+    # --- streams ----------------------------------------------------------------------
+    def _on_position(self, pv: Any) -> None:
+        self._p_local = np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+        self._v_ned = np.array(
+            [pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s], dtype=float
+        )
+        self._last_position = time.monotonic()
+
+    def _on_quaternion(self, q: Any) -> None:
+        self._q = np.array([q.w, q.x, q.y, q.z], dtype=float)
+        w, x, y, z = self._q
+        self._yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        if q.timestamp_us:
+            self._stamp_s = q.timestamp_us / 1e6  # ATTITUDE_QUATERNION.time_boot_ms
+
+    def _on_armed(self, armed: bool) -> None:
+        self._armed = bool(armed)
+
+    def _on_flight_mode(self, mode: Any) -> None:
+        self._mode = _mode_name(mode)
+
+    def _on_landed_state(self, state: Any) -> None:
+        self._landed_state = int(state)
+
+    def _on_in_air(self, in_air: bool) -> None:
+        self._in_air = bool(in_air)
+
+    def _on_health(self, ok: bool) -> None:
+        self._health_ok = bool(ok)
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        if msg.system_id == self._sysid and msg.component_id == 1:
+            self._last_heartbeat = time.monotonic()
+
+    def _on_home(self, msg: Any) -> None:
+        if msg.system_id != self._sysid:
+            return
+        try:
+            f = json.loads(msg.fields_json)
+            self._home_local = np.array([f["x"], f["y"], f["z"]], dtype=float)
+        except (ValueError, KeyError, TypeError):
+            log.warning("HOME_POSITION without local x/y/z: %.200s", msg.fields_json)
+
+    def telemetry(self) -> Telemetry:
+        p = self._p_local if self._home_local is None else self._p_local - self._home_local
+        return Telemetry(
+            stamp_s=self._stamp_s,
+            p_ned_m=p.copy(),
+            v_ned_m_s=self._v_ned.copy(),
+            q_ned_frd=self._q.copy(),
+            yaw_rad=self._yaw,
+            armed=self._armed,
+            mode=self._mode,
+            offboard=self._mode == "OFFBOARD",
+            in_air=self._in_air or self._landed_state in IN_AIR_STATES,
+            landed_state=self._landed_state,
+            heartbeat_age_s=time.monotonic() - self._last_heartbeat,
+        )
+
+    # --- commands ---------------------------------------------------------------------
+    def _plugins(self, what: str) -> tuple[ActionAsync, OffboardAsync]:
+        if self._closed or self._action is None or self._offboard is None:
+            raise NotConnected(f"{self.name}.{what}")
+        return self._action, self._offboard
+
+    async def _call(self, what: str, call: Awaitable[T], timeout_s: float = COMMAND_TIMEOUT_S) -> T:
+        """One MAVSDK request with our timeout; MAVSDK's result becomes a typed error."""
+        try:
+            return await asyncio.wait_for(call, timeout_s)
+        except TimeoutError:
+            raise CommandTimeout(what, 1, timeout_s) from None
+        except (ActionError, OffboardError) as e:
+            result = getattr(e.result, "name", str(e.result))
+            if result == "TIMEOUT":
+                raise CommandTimeout(what, 3, 0.5) from e
+            raise CommandDenied(what, result) from e
+
+    async def _confirm_mode(self, mode: str, timeout_s: float) -> None:
+        await wait_for_state(
+            self.telemetry, lambda t: t.mode == mode, what=f"mode {mode}", timeout_s=timeout_s
+        )
+
+    # --- the protocol -----------------------------------------------------------------
+    async def wait_ready(self, timeout_s: float = 20.0) -> None:
+        self._plugins("wait_ready")
+        try:
+            await wait_for_state(
+                self.telemetry,
+                lambda _: not self._not_ready_reasons(),
+                what="ready",
+                timeout_s=timeout_s,
+            )
+        except StateTimeout as e:
+            raise NotReady(self._not_ready_reasons(), timeout_s, e.last) from None
+
+    def _not_ready_reasons(self) -> list[str]:
+        reasons = []
+        if not self._health_ok:
+            reasons.append("MAVSDK health_all_ok is false")
+        if time.monotonic() - self._last_position > 1.0:
+            reasons.append("no position in the last second")
+        if self._home_local is None:
+            reasons.append("no HOME_POSITION yet")
+        return reasons
+
+    async def arm(self, timeout_s: float = 5.0) -> None:
+        action, _ = self._plugins("arm")
+        end = time.monotonic() + timeout_s
+        await self._call("arm", action.arm(), timeout_s)
+        await wait_for_state(
+            self.telemetry,
+            lambda t: t.armed,
+            what="armed",
+            timeout_s=max(0.05, end - time.monotonic()),
+        )
+
+    async def disarm(self, timeout_s: float = 5.0) -> None:
+        action, _ = self._plugins("disarm")
+        end = time.monotonic() + timeout_s
+        await self._call("disarm", action.disarm(), timeout_s)
+        await wait_for_state(
+            self.telemetry,
+            lambda t: not t.armed,
+            what="disarmed",
+            timeout_s=max(0.05, end - time.monotonic()),
+        )
+
+    async def takeoff(self, alt_m: float | None = None, timeout_s: float = 30.0) -> None:
+        """1. set (or read) the takeoff altitude (PX4 MIS_TAKEOFF_ALT), 2. takeoff,
+        3. wait until within 0.2 m of it with the climb stopped (fails if it disarms)."""
+        action, _ = self._plugins("takeoff")
+        end = time.monotonic() + timeout_s
+        if alt_m is not None and not (math.isfinite(alt_m) and alt_m > 0):
+            raise ValueError(f"takeoff: alt_m must be finite and > 0, got {alt_m}")
+        if alt_m is not None:
+            await self._call("set_takeoff_altitude", action.set_takeoff_altitude(float(alt_m)))
+            target_m = float(alt_m)
+        else:
+            target_m = float(
+                await self._call("get_takeoff_altitude", action.get_takeoff_altitude())
+            )
+        await self._call("takeoff", action.takeoff())
+        await wait_for_state(
+            self.telemetry,
+            lambda t: at_takeoff_height(t, target_m),
+            what=f"takeoff to {target_m:.2f} m",
+            timeout_s=max(0.05, end - time.monotonic()),
+            fail=lambda t: None if t.armed else "disarmed",
+        )
+
+    async def land(self, timeout_s: float = 60.0, wait: bool = True) -> None:
+        action, _ = self._plugins("land")
+        end = time.monotonic() + timeout_s
+        await self._call("land", action.land())
+        if wait:
+            await wait_for_state(
+                self.telemetry,
+                lambda t: not t.armed and t.landed_state in (LANDED_ON_GROUND, LANDED_UNKNOWN),
+                what="landed and disarmed",
+                timeout_s=max(0.05, end - time.monotonic()),
+            )
+
+    async def hold(self, timeout_s: float = 5.0) -> None:
+        action, _ = self._plugins("hold")
+        end = time.monotonic() + timeout_s
+        await self._call("hold", action.hold(), timeout_s)
+        await self._confirm_mode("HOLD", min(MODE_CONFIRM_S, max(0.05, end - time.monotonic())))
+
+    async def rtl(self, timeout_s: float = 5.0) -> None:
+        action, _ = self._plugins("rtl")
+        end = time.monotonic() + timeout_s
+        await self._call("return_to_launch", action.return_to_launch(), timeout_s)
+        await self._confirm_mode("RTL", min(MODE_CONFIRM_S, max(0.05, end - time.monotonic())))
+
+    async def start_offboard(self, initial: BodyVelocityCommand, timeout_s: float = 5.0) -> None:
+        """1. set the first setpoint (MAVSDK starts streaming it at 20 Hz), 2. let 0.3 s of
+        it reach PX4 (proof of life), 3. ``offboard.start()``, 4. confirm OFFBOARD."""
+        _, offboard = self._plugins("start_offboard")
+        check_command(initial)
+        end = time.monotonic() + timeout_s
+        await self._call(
+            "set_velocity_body", offboard.set_velocity_body(to_velocity_body_yawspeed(initial))
+        )
+        await asyncio.sleep(PROOF_OF_LIFE_S)
+        await self._call("offboard start", offboard.start(), max(0.05, end - time.monotonic()))
+        await self._confirm_mode("OFFBOARD", min(MODE_CONFIRM_S, max(0.05, end - time.monotonic())))
+
+    async def send_velocity_body(self, cmd: BodyVelocityCommand) -> None:
+        _, offboard = self._plugins("send_velocity_body")
+        check_command(cmd)
+        await self._call(
+            "set_velocity_body", offboard.set_velocity_body(to_velocity_body_yawspeed(cmd))
+        )
+
+    async def stop_offboard(self, timeout_s: float = 5.0) -> None:
+        """``offboard.stop()`` puts PX4 in Hold; confirm it."""
+        _, offboard = self._plugins("stop_offboard")
+        end = time.monotonic() + timeout_s
+        await self._call("offboard stop", offboard.stop(), timeout_s)
+        await self._confirm_mode("HOLD", min(MODE_CONFIRM_S, max(0.05, end - time.monotonic())))

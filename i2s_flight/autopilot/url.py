@@ -1,0 +1,149 @@
+"""Autopilot connection strings, parsed and validated in one place.
+
+The accepted forms are MAVSDK's, so one string works for every backend:
+
+==========================================  ===================================  ======================
+connection string                           meaning                              pymavlink form
+==========================================  ===================================  ======================
+``udpin://0.0.0.0:14540``                   listen; the autopilot talks first    ``udpin:0.0.0.0:14540``
+``udpout://192.168.1.10:14550``             send to a listening autopilot        ``udpout:host:port``
+``tcp://127.0.0.1:5760`` (``tcpout://``)    connect to a TCP server (SITL)       ``tcp:host:port``
+``tcpin://0.0.0.0:5760``                    accept one TCP client                ``tcpin:host:port``
+``serial:///dev/ttyACM0:921600``            serial port and baud (57600 if none) ``/dev/ttyACM0`` + baud
+==========================================  ===================================  ======================
+
+Plain ``udp://`` is deprecated in MAVSDK and rejected here with the replacement it meant.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Literal
+
+Scheme = Literal["udpin", "udpout", "tcpout", "tcpin", "serial"]
+
+DEFAULT_BAUD = 57600
+_NETWORK_SCHEMES: dict[str, Scheme] = {
+    "udpin": "udpin",
+    "udpout": "udpout",
+    "tcp": "tcpout",
+    "tcpout": "tcpout",
+    "tcpin": "tcpin",
+}
+_EXAMPLES = (
+    "udpin://0.0.0.0:14540, udpout://host:14540, tcp://host:5760, tcpin://0.0.0.0:5760, "
+    "serial:///dev/ttyACM0:921600"
+)
+_HOST_RE = re.compile(r"^[A-Za-z0-9._\-]+$")
+
+
+class ConnectionUrlError(ValueError):
+    """A connection string that cannot be used; the message quotes it and says what was expected."""
+
+
+@dataclass(frozen=True)
+class ConnectionUrl:
+    """A validated connection: network (``host``, ``port``) or serial (``path``, ``baud``)."""
+
+    scheme: Scheme
+    host: str = ""
+    port: int = 0
+    path: str = ""
+    baud: int = 0
+
+    @property
+    def mavsdk(self) -> str:
+        """The canonical MAVSDK connection string."""
+        if self.scheme == "serial":
+            return f"serial://{self.path}:{self.baud}"
+        return f"{self.scheme}://{self.host}:{self.port}"
+
+    @property
+    def pymavlink(self) -> tuple[str, int]:
+        """``(device, baud)`` for ``pymavlink.mavutil.mavlink_connection(device, baud=baud)``."""
+        if self.scheme == "serial":
+            return self.path, self.baud
+        prefix = "tcp" if self.scheme == "tcpout" else self.scheme
+        return f"{prefix}:{self.host}:{self.port}", DEFAULT_BAUD
+
+    @property
+    def listens(self) -> bool:
+        """True when the autopilot has to talk first (we bind and wait)."""
+        return self.scheme in ("udpin", "tcpin")
+
+    def __str__(self) -> str:
+        return self.mavsdk
+
+
+def parse_url(url: str | ConnectionUrl) -> ConnectionUrl:
+    """Parse and validate a MAVSDK-style connection string (see the module doc for the forms)."""
+    if isinstance(url, ConnectionUrl):
+        return url
+    if not isinstance(url, str) or not url.strip():
+        raise ConnectionUrlError(f"connection string: expected e.g. {_EXAMPLES}; got {url!r}")
+    text = url.strip()
+    scheme, sep, rest = text.partition("://")
+    if not sep:
+        hint = ""
+        if re.match(r"^(udpin|udpout|udp|tcp|tcpin|tcpout):", text):
+            hint = f" (pymavlink style; write {scheme.split(':')[0]}://...)"
+        raise ConnectionUrlError(
+            f"connection string {url!r}: missing '://'{hint}; expected e.g. {_EXAMPLES}"
+        )
+    scheme = scheme.lower()
+    if scheme == "udp":
+        raise ConnectionUrlError(
+            f"connection string {url!r}: plain udp:// is deprecated and ambiguous; use "
+            f"udpin://0.0.0.0:PORT to listen (PX4 SITL talks first) or udpout://HOST:PORT to send"
+        )
+    if scheme in ("serial", "serial_flowcontrol"):
+        return _parse_serial(url, rest)
+    if scheme not in _NETWORK_SCHEMES:
+        raise ConnectionUrlError(
+            f"connection string {url!r}: unknown scheme {scheme!r}; expected one of "
+            f"udpin, udpout, tcp, tcpout, tcpin, serial (e.g. {_EXAMPLES})"
+        )
+    host, colon, port_text = rest.rpartition(":")
+    if not colon:
+        raise ConnectionUrlError(
+            f"connection string {url!r}: expected {scheme}://HOST:PORT, got no ':PORT'"
+        )
+    if not host:
+        raise ConnectionUrlError(
+            f"connection string {url!r}: expected {scheme}://HOST:PORT with a host "
+            f"(0.0.0.0 to listen on every interface), got an empty host"
+        )
+    if not _HOST_RE.match(host):
+        raise ConnectionUrlError(
+            f"connection string {url!r}: host {host!r} is not a hostname or IPv4 address"
+        )
+    return ConnectionUrl(_NETWORK_SCHEMES[scheme], host=host, port=_port(url, port_text))
+
+
+def _port(url: str, text: str) -> int:
+    if not text.isdigit():
+        raise ConnectionUrlError(f"connection string {url!r}: port {text!r} is not a number")
+    port = int(text)
+    if not 1 <= port <= 65535:
+        raise ConnectionUrlError(f"connection string {url!r}: port {port} outside 1..65535")
+    return port
+
+
+def _parse_serial(url: str, rest: str) -> ConnectionUrl:
+    """``PATH[:BAUD]``: a trailing ``:digits`` is the baud; any other colon belongs to the path
+    (``/dev/serial/by-path/pci-0000:00:14.0-usb-0:1:1.0-port0``)."""
+    path, baud = rest, DEFAULT_BAUD
+    head, colon, tail = rest.rpartition(":")
+    if colon and tail.isdigit():
+        path, baud = head, int(tail)
+    elif colon and not tail:
+        raise ConnectionUrlError(f"connection string {url!r}: empty baud rate after the last ':'")
+    if not path:
+        raise ConnectionUrlError(
+            f"connection string {url!r}: expected serial:///dev/ttyACM0:921600 (a device path), "
+            f"got an empty path"
+        )
+    if baud <= 0:
+        raise ConnectionUrlError(f"connection string {url!r}: baud rate must be > 0, got {baud}")
+    return ConnectionUrl("serial", path=path, baud=baud)
