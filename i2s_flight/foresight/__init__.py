@@ -1,0 +1,52 @@
+"""Subgoal generators behind the Foresight protocol, chosen by name from ``FORESIGHTS``.
+
+Registered: ``final-image`` (one fixed goal image; the RTVS baseline) and ``oracle``
+(PRIVILEGED simulator foresight over Zenoh, imported only when one is built, so this
+package stays free of Zenoh and the simulator).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from i2s_flight.foresight import final_image  # noqa: F401  (registers final-image)
+from i2s_flight.foresight.base import (
+    FORESIGHTS,
+    Foresight,
+    ForesightError,
+    ForesightTimeout,
+    Observation,
+    Subgoal,
+    check_subgoal,
+    imagine_checked,
+    subgoal_difference,
+)
+from i2s_flight.foresight.final_image import FinalImageForesight
+
+
+@FORESIGHTS.register("oracle")
+def _oracle(**options: Any) -> Foresight:
+    """PRIVILEGED: ``i2s_flight.foresight.oracle.OracleForesight(**options)`` (imports Zenoh)."""
+    from i2s_flight.foresight.oracle import OracleForesight
+
+    return OracleForesight(**options)
+
+
+def make_foresight(name: str, **options: Any) -> Foresight:
+    """Build a registered foresight backend, e.g. ``make_foresight("final-image", image=p)``."""
+    return FORESIGHTS.create(name, **options)
+
+
+__all__ = [
+    "FORESIGHTS",
+    "FinalImageForesight",
+    "Foresight",
+    "ForesightError",
+    "ForesightTimeout",
+    "Observation",
+    "Subgoal",
+    "check_subgoal",
+    "imagine_checked",
+    "make_foresight",
+    "subgoal_difference",
+]
