@@ -48,7 +48,7 @@ if TYPE_CHECKING:
     from i2s_flight.safety import GovernorResult, VehicleSnapshot
     from i2s_flight.types import BodyVelocityCommand, Twist
 
-KINDS: tuple[str, ...] = ("setpoint", "telemetry", "servo", "skill", "event", "fault")
+KINDS: tuple[str, ...] = ("setpoint", "telemetry", "servo", "subgoal", "skill", "event", "fault")
 LOG_NAME = "flight.jsonl"
 SUMMARY_NAME = "summary.json"
 

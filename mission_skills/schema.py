@@ -89,7 +89,7 @@ class VehicleConfig(_Model):
     """How to reach the autopilot. Leave out to take it from the command line."""
 
     connection: str | None = None
-    """MAVSDK-style URL: ``udpin://0.0.0.0:14540``, ``udpout://host:port``,
+    """``sitl`` (start the embedded simulator) or a MAVSDK-style URL: ``udpin://0.0.0.0:14540``, ``udpout://host:port``,
     ``tcpout://host:port``, ``serial:///dev/ttyACM0:921600``."""
     autopilot: Name = "mavlink"
     """Autopilot backend by registry name (``mavlink`` = pymavlink, ``mavsdk``)."""
@@ -98,9 +98,9 @@ class VehicleConfig(_Model):
     @field_validator("connection")
     @classmethod
     def _connection_url(cls, v: str | None) -> str | None:
-        if v is not None and not _CONNECTION_RE.match(v):
+        if v is not None and v != "sitl" and not _CONNECTION_RE.match(v):
             raise ValueError(
-                "expected scheme://address with scheme udpin, udpout, tcpin, tcpout or "
+                "expected 'sitl' or scheme://address with scheme udpin, udpout, tcpin, tcpout or "
                 f"serial (e.g. udpin://0.0.0.0:14540), got {v!r}"
             )
         return v

@@ -39,6 +39,11 @@ def state_true(vehicle: str) -> str:
     return f"i2s/{_check('vehicle', vehicle)}/state_true"
 
 
+def world_info(vehicle: str) -> str:
+    """Queryable: the simulated world's geometry as JSON (privileged, sim only)."""
+    return f"i2s/{_check('vehicle', vehicle)}/world"
+
+
 def twist_cmd(robot: str) -> str:
     return f"i2s/{_check('robot', robot)}/cmd/twist"
 

@@ -15,11 +15,11 @@ description: >-
   Take off in front of a door (about 2 m tall), let the foresight model imagine the
   views that lead up to the door and servo through them, then fly straight through.
 
-# How to reach the autopilot. The command line's --connect overrides it.
-# SITL and PX4 SITL: udpin://0.0.0.0:14540. A real drone over a telemetry radio or the
-# flight controller's USB port: serial:///dev/ttyACM0:921600 (or the companion's UART).
+# How to reach the autopilot; the command line's --connect overrides it. "sitl" starts
+# the embedded simulator. PX4 SITL: udpin://0.0.0.0:14540. A real drone over a radio or
+# the flight controller's USB port: serial:///dev/ttyACM0:921600 (or the companion's UART).
 vehicle:
-  connection: udpin://0.0.0.0:14540
+  connection: sitl
   autopilot: mavlink            # mavlink (pymavlink; PX4 and ArduPilot) or mavsdk (PX4)
   connect_timeout_s: 30
 

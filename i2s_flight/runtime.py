@@ -1,0 +1,374 @@
+"""The companion app's runtime: one asyncio TaskGroup around the mission.
+
+Tasks:
+1. Setpoint stream: at a fixed rate (default 20 Hz, up to 50 Hz) it sends the safety
+   governor's output for the newest command, or hold (zero velocity) when no fresh command
+   exists. It is the only path to the vehicle's offboard input.
+2. Watchdog: camera stale (> 0.5 s) -> hold and flag the fault; autopilot heartbeat lost
+   (> 1.5 s) -> stop commanding and raise :class:`LinkLost`.
+3. The mission itself, as a coroutine handed to :meth:`FlightRuntime.run`. Skills set
+   commands with :meth:`FlightRuntime.command`; an abort (SIGINT, a fault) cancels the
+   running skill through :meth:`FlightRuntime.abortable`.
+
+Liveness (camera age, heartbeat age, command age) is measured on the wall clock, since a
+dead simulator stops its own clock too; durations inside skills use :meth:`now`, the
+autopilot's time (sim time on the SITL).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import sys
+import time
+from collections.abc import Awaitable, Callable, Coroutine
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import numpy as np
+
+from i2s_flight.autopilot.base import Autopilot, Telemetry
+from i2s_flight.camera.base import Camera, CameraError, CameraTimeout
+from i2s_flight.flightlog import FlightLog
+from i2s_flight.safety import GovernorResult, SafetyLimits, VehicleSnapshot, govern
+from i2s_flight.types import BodyVelocityCommand, Frame
+
+if sys.version_info >= (3, 11):
+    from asyncio import TaskGroup
+else:  # pragma: no cover - exercised on 3.10 only
+    from exceptiongroup import BaseExceptionGroup
+    from taskgroup import TaskGroup
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    setpoint_rate_hz: float = 20.0
+    camera_stale_s: float = 0.5
+    heartbeat_lost_s: float = 1.5
+    command_max_age_s: float = 0.5  # a command not refreshed for this long is replaced by hold
+    telemetry_max_age_s: float = 1.0  # older telemetry: the governor holds ("stale")
+    watchdog_period_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.setpoint_rate_hz <= 50.0:
+            raise ValueError(f"RuntimeConfig.setpoint_rate_hz: expected 1..50 Hz, got {self.setpoint_rate_hz}")
+        for name in ("camera_stale_s", "heartbeat_lost_s", "command_max_age_s", "telemetry_max_age_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"RuntimeConfig.{name}: must be > 0, got {v}")
+
+
+class FlightFault(RuntimeError):
+    """A fault that ends the current skill: the runner holds, then lands."""
+
+    def __init__(self, kind: str, detail: str) -> None:
+        super().__init__(f"{kind}: {detail}")
+        self.kind = kind
+        self.detail = detail
+
+
+class LinkLost(FlightFault):
+    """No autopilot heartbeat for longer than ``heartbeat_lost_s``: nothing more is sent."""
+
+
+class Aborted(FlightFault):
+    """The operator (SIGINT) or a watchdog asked to abort the mission."""
+
+
+@dataclass
+class StreamStats:
+    sent: int = 0
+    intervals_s: list[float] = field(default_factory=list)
+    clipped: int = 0
+    holds: int = 0
+
+
+class FlightRuntime:
+    def __init__(
+        self,
+        autopilot: Autopilot,
+        camera: Camera | None,
+        limits: SafetyLimits,
+        flightlog: FlightLog | None = None,
+        config: RuntimeConfig | None = None,
+        wall: Callable[[], float] = time.monotonic,
+        keep_intervals: bool = False,
+    ) -> None:
+        self.autopilot = autopilot
+        self.camera = camera
+        self.limits = limits
+        self.log = flightlog
+        self.config = config or RuntimeConfig()
+        self._wall = wall
+        self._cmd: BodyVelocityCommand | None = None
+        self._cmd_wall = -math.inf
+        self._last_sent: BodyVelocityCommand | None = None
+        self._offboard = False
+        self.faults: list[FlightFault] = []
+        self.camera_fault = False
+        self.link_lost = False
+        self._abort = asyncio.Event()
+        self.abort_reason = ""
+        self.stream = StreamStats()
+        self._keep_intervals = keep_intervals
+        self.last_result: GovernorResult | None = None
+        self._frame: Frame | None = None
+        self._frame_cond = asyncio.Condition()
+        self._consumers = 0
+
+    # --- time -------------------------------------------------------------------------
+    def now(self) -> float:
+        """Autopilot time (sim time on the SITL); wall time until telemetry arrives."""
+        t = self.autopilot.telemetry().stamp_s
+        return float(t) if math.isfinite(t) else self._wall()
+
+    async def sleep(self, duration_s: float, poll_s: float = 0.02) -> None:
+        """Sleep ``duration_s`` on the autopilot's clock."""
+        end = self.now() + duration_s
+        while self.now() < end:
+            self.check()
+            await asyncio.sleep(poll_s)
+
+    # --- commands ---------------------------------------------------------------------
+    def command(self, cmd: BodyVelocityCommand) -> None:
+        """The newest desired command; the stream governs and sends it until it ages out."""
+        self._cmd = cmd
+        self._cmd_wall = self._wall()
+
+    def hold(self, source: str = "hold") -> None:
+        self.command(BodyVelocityCommand.hold(self.now(), source))
+
+    @property
+    def offboard(self) -> bool:
+        return self._offboard
+
+    async def enter_offboard(self) -> None:
+        self.hold("enter_offboard")
+        await self.autopilot.start_offboard(BodyVelocityCommand.hold(self.now(), "enter_offboard"))
+        self._last_sent = BodyVelocityCommand.hold(self.now())
+        self._offboard = True
+        self._event("offboard started")
+
+    async def leave_offboard(self) -> None:
+        self._offboard = False
+        self._cmd = None
+        if not self.link_lost:
+            await self.autopilot.stop_offboard()
+        self._event("offboard stopped")
+
+    # --- frames -----------------------------------------------------------------------
+    async def next_frame(self, after_index: int = -1, timeout_s: float | None = None) -> Frame:
+        """The newest frame with an index above ``after_index`` (latest-frame semantics).
+
+        Raises CameraTimeout when none comes within ``timeout_s`` (default: the stale limit).
+        Call :meth:`frame_done` once the frame is handled (lockstep sims wait for it).
+        """
+        timeout = self.config.camera_stale_s if timeout_s is None else timeout_s
+
+        def ready() -> bool:
+            f = self._frame
+            return f is not None and f.index > after_index and not self.camera_fault
+
+        async with self._frame_cond:
+            try:
+                await asyncio.wait_for(self._frame_cond.wait_for(ready), timeout)
+            except TimeoutError:
+                raise CameraTimeout(f"no new frame after index {after_index} within {timeout:.2f} s") from None
+            assert self._frame is not None
+            return self._frame
+
+    def frame_done(self, frame: Frame) -> None:
+        if self.camera is not None:
+            self.camera.done(frame)
+
+    def consume_frames(self) -> _Consumer:
+        """``with rt.consume_frames():`` - frames are acknowledged by the consumer, not the pump."""
+        return _Consumer(self)
+
+    async def _camera_pump(self) -> None:
+        assert self.camera is not None
+        while True:
+            try:
+                async for frame in self.camera.frames(timeout_s=1.0):
+                    async with self._frame_cond:
+                        self._frame = frame
+                        self._frame_cond.notify_all()
+                    if self._consumers == 0:
+                        self.camera.done(frame)
+            except CameraTimeout:
+                continue  # the watchdog reports staleness; keep listening
+            except CameraError as e:
+                self.fault("camera_error", str(e))
+                await asyncio.sleep(0.2)
+
+    # --- faults and aborts ------------------------------------------------------------
+    def check(self) -> None:
+        """Raise the pending abort, if any (skills call this in their loops)."""
+        if self._abort.is_set():
+            raise Aborted("abort", self.abort_reason)
+
+    def abort(self, reason: str) -> None:
+        if not self._abort.is_set():
+            self.abort_reason = reason
+            self._abort.set()
+            self.hold("abort")
+            self._event(f"abort: {reason}")
+
+    def clear_abort(self) -> None:
+        self._abort.clear()
+
+    async def abortable(self, coro: Coroutine[Any, Any, T]) -> T:
+        """Run ``coro`` until it finishes or an abort arrives (then it is cancelled)."""
+        self.check()
+        task = asyncio.ensure_future(coro)
+        waiter = asyncio.ensure_future(self._abort.wait())
+        try:
+            done, _ = await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
+            if task in done:
+                return task.result()
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+            raise Aborted("abort", self.abort_reason)
+        finally:
+            waiter.cancel()
+            if not task.done():
+                task.cancel()
+                await asyncio.gather(task, return_exceptions=True)
+
+    def fault(self, kind: str, detail: str) -> FlightFault:
+        f = FlightFault(kind, detail)
+        self.faults.append(f)
+        if self.log is not None:
+            self.log.fault(f"{kind}: {detail}")
+        log.warning("fault %s: %s", kind, detail)
+        return f
+
+    # --- telemetry for the governor ---------------------------------------------------
+    def snapshot(self) -> VehicleSnapshot | None:
+        t: Telemetry = self.autopilot.telemetry()
+        if t.heartbeat_age_s > self.config.telemetry_max_age_s + self.config.heartbeat_lost_s:
+            return None
+        if not (np.all(np.isfinite(t.p_ned_m)) and math.isfinite(t.yaw_rad)):
+            return None
+        return VehicleSnapshot(
+            p_ned_m=t.p_ned_m, yaw_rad=t.yaw_rad, v_ned_m_s=t.v_ned_m_s, in_air=t.in_air, stamp_s=t.stamp_s
+        )
+
+    # --- the tasks --------------------------------------------------------------------
+    async def _setpoint_stream(self) -> None:
+        period = 1.0 / self.config.setpoint_rate_hz
+        next_wall = self._wall() + period
+        last_wall: float | None = None
+        while True:
+            delay = next_wall - self._wall()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            now_wall = self._wall()
+            # Absolute schedule: no drift; after a stall, resume instead of bursting.
+            next_wall += period
+            if next_wall < now_wall:
+                next_wall = now_wall + period
+            if not self._offboard or self.link_lost:
+                last_wall = None
+                continue
+            await self._send_one(period if last_wall is None else now_wall - last_wall)
+            if last_wall is not None and self._keep_intervals:
+                self.stream.intervals_s.append(now_wall - last_wall)
+            last_wall = now_wall
+
+    async def _send_one(self, dt_s: float) -> None:
+        fresh = self._cmd is not None and self._wall() - self._cmd_wall <= self.config.command_max_age_s
+        requested = self._cmd if fresh and self._cmd is not None else BodyVelocityCommand.hold(self.now(), "no_fresh_command")
+        if self.camera_fault and requested.source not in ("hold", "abort", "land", "skill_hold"):
+            requested = BodyVelocityCommand.hold(self.now(), "camera_stale")
+        result = govern(requested, self._last_sent, dt_s, self.snapshot(), self.limits)
+        await self.autopilot.send_velocity_body(result.command)
+        self._last_sent = result.command
+        self.last_result = result
+        self.stream.sent += 1
+        if result.clipped:
+            self.stream.clipped += 1
+        if not fresh:
+            self.stream.holds += 1
+        if self.log is not None:
+            self.log.setpoint(requested, result)
+
+    async def _watchdog(self) -> None:
+        cfg = self.config
+        while True:
+            await asyncio.sleep(cfg.watchdog_period_s)
+            hb = self.autopilot.telemetry().heartbeat_age_s
+            if hb > cfg.heartbeat_lost_s and not self.link_lost:
+                self.link_lost = True
+                self._offboard = False
+                f = LinkLost("link_lost", f"no autopilot HEARTBEAT for {hb:.2f} s (limit {cfg.heartbeat_lost_s} s)")
+                self.faults.append(f)
+                if self.log is not None:
+                    self.log.fault(str(f))
+                self.abort(str(f))
+                raise f
+            if self.camera is not None:
+                stale = self.camera.age_s() > cfg.camera_stale_s
+                if stale and not self.camera_fault and self._offboard:
+                    self.camera_fault = True
+                    self.hold("camera_stale")
+                    self.fault("camera_stale", f"no frame for {self.camera.age_s():.2f} s (limit {cfg.camera_stale_s} s)")
+                elif not stale and self.camera_fault:
+                    self.camera_fault = False
+                    self._event("camera back")
+
+    async def run(self, main: Callable[[FlightRuntime], Awaitable[T]]) -> T:
+        """Run ``main(self)`` with the stream and the watchdog beside it."""
+        result: list[T] = []
+        pump: asyncio.Task[None] | None = None
+
+        async def body() -> None:
+            try:
+                result.append(await main(self))
+            finally:
+                stream.cancel()
+                dog.cancel()
+                if pump is not None:
+                    pump.cancel()
+
+        try:
+            async with TaskGroup() as tg:
+                stream = tg.create_task(self._setpoint_stream(), name="setpoint-stream")
+                dog = tg.create_task(self._watchdog(), name="watchdog")
+                if self.camera is not None:
+                    pump = tg.create_task(self._camera_pump(), name="camera-pump")
+                tg.create_task(body(), name="mission")
+        except BaseExceptionGroup as group:
+            # Surface the first real error (LinkLost from the watchdog, or the mission's own).
+            raise _first_error(group) from None
+        return result[0]
+
+    def _event(self, message: str) -> None:
+        if self.log is not None:
+            self.log.event(message)
+        log.info("%s", message)
+
+
+def _first_error(group: BaseExceptionGroup) -> BaseException:
+    for exc in group.exceptions:
+        if isinstance(exc, BaseExceptionGroup):
+            return _first_error(exc)
+        if not isinstance(exc, asyncio.CancelledError):
+            return exc
+    return group
+
+
+class _Consumer:
+    def __init__(self, rt: FlightRuntime) -> None:
+        self.rt = rt
+
+    def __enter__(self) -> _Consumer:
+        self.rt._consumers += 1
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.rt._consumers -= 1

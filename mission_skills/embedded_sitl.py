@@ -1,0 +1,146 @@
+"""The embedded SITL: ``i2s-flight mission`` without ``--connect`` starts the shim in its own
+process (so it never competes with the app for the GIL) and flies there.
+
+1. Pick a free PX4 instance (its UDP ports) and a free TCP port for Zenoh on loopback.
+2. Start ``python -m sitl`` in lockstep and wait for its READY line.
+3. Hand out the MAVSDK-style URL and the Zenoh endpoint; stop it with SIGINT at the end
+   and read the judge's record.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+PX4_API_REMOTE, PX4_API_LOCAL, PX4_GCS_REMOTE, PX4_GCS_LOCAL = 14540, 14580, 14550, 18570
+
+
+def _udp_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_instance(start: int = 1, stop: int = 100) -> int:
+    """A PX4 SITL instance whose four UDP ports are all free (instance 0 is left to a real
+    PX4 SITL or a user's own shim)."""
+    for i in range(start, stop):
+        if all(_udp_free(p + i) for p in (PX4_API_REMOTE, PX4_API_LOCAL, PX4_GCS_REMOTE, PX4_GCS_LOCAL)):
+            return i
+    raise RuntimeError(f"no free PX4 SITL instance in {start}..{stop - 1}: UDP ports 14540+i etc. all taken")
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class SitlOptions:
+    world: str = "door"
+    seed: int = 0
+    autopilot: str = "px4"
+    lockstep: bool = True
+    speed: float = 1.0
+    width: int = 256
+    height: int = 256
+    rate_hz: float = 30.0
+    pitch_up_deg: float = 0.0
+
+
+class EmbeddedSitl:
+    def __init__(self, options: SitlOptions, record_path: Path) -> None:
+        self.options = options
+        self.record_path = record_path
+        self.instance = free_instance()
+        self.zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        self._proc: subprocess.Popen[str] | None = None
+        self._tail: deque[str] = deque(maxlen=40)
+
+    @property
+    def url(self) -> str:
+        return f"udpin://0.0.0.0:{PX4_API_REMOTE + self.instance}"
+
+    def start(self, timeout_s: float = 60.0) -> None:
+        o = self.options
+        cmd = [
+            sys.executable, "-m", "sitl",
+            "--world", o.world, "--seed", str(o.seed), "--autopilot", o.autopilot,
+            "--instance", str(self.instance), "--zenoh", self.zenoh_endpoint,
+            "--camera-size", f"{o.width}x{o.height}", "--camera-rate", str(o.rate_hz),
+            "--camera-pitch-deg", str(o.pitch_up_deg), "--record", str(self.record_path),
+        ]
+        cmd += ["--lockstep"] if o.lockstep else ["--speed", str(o.speed)]
+        log.info("embedded SITL: %s", " ".join(cmd))
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self._proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True
+        )
+        ready = threading.Event()
+
+        def reader() -> None:
+            assert self._proc is not None and self._proc.stdout is not None
+            for line in self._proc.stdout:
+                self._tail.append(line.rstrip())
+                if line.startswith("SITL READY"):
+                    ready.set()
+                log.debug("sitl: %s", line.rstrip())
+
+        threading.Thread(target=reader, name="sitl-output", daemon=True).start()
+        deadline = time.monotonic() + timeout_s
+        while not ready.wait(0.1):
+            if self._proc.poll() is not None or time.monotonic() > deadline:
+                tail = "\n".join(self._tail)
+                self.stop()
+                raise RuntimeError(f"embedded SITL did not start (exit {self._proc.returncode}):\n{tail}")
+
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    def kill(self) -> None:
+        """Kill it without a word (the link-loss tests)."""
+        if self._proc is not None and self._proc.poll() is None:
+            os.killpg(self._proc.pid, signal.SIGKILL)
+            self._proc.wait(5)
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        p = self._proc
+        if p is None or p.poll() is not None:
+            return
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(5)
+
+    def outcome(self) -> dict[str, Any] | None:
+        """The judge's record, if the episode ended (crossed, collision, ...)."""
+        try:
+            return dict(json.loads(self.record_path.read_text()))
+        except (OSError, ValueError):
+            return None
+
+    def __enter__(self) -> EmbeddedSitl:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

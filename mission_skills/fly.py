@@ -1,0 +1,270 @@
+"""``i2s-flight mission PATH``: validate, connect (or start the embedded SITL), fly, report.
+
+1. Validate the whole mission file; on error print file:line, field and value, exit 2,
+   before anything is sent to any vehicle.
+2. Without ``--connect`` (and with ``vehicle.connection: sitl``) start the embedded SITL.
+3. Connect the autopilot, the camera and the foresight; build the runtime.
+4. Run the steps (live progress display); SIGINT -> hold, then land.
+5. Write the run folder: flight.jsonl, subgoal/reached images, plots, summary.json.
+Exit status: 0 success (in the SITL's door world: the door was crossed), 1 failure,
+2 invalid mission or arguments, 3 link lost.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from mission_skills.schema import Mission, MissionError, load_mission
+
+log = logging.getLogger(__name__)
+
+EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_LINK_LOST = 0, 1, 2, 3
+SITL_CONNECTION = "sitl"
+
+
+@dataclass
+class FlyOptions:
+    path: Path
+    connect: str | None = None
+    seed: int = 0
+    foresight: str | None = None
+    autopilot: str | None = None  # backend: mavlink or mavsdk
+    controller: str | None = None
+    sitl_autopilot: str = "px4"  # dialect of the embedded SITL
+    out: Path = Path("runs")
+    live: bool = True
+    plots: bool = True
+
+
+class Progress:
+    """The live display: skill, subgoal, photometric error, speed, mode."""
+
+    def __init__(self, console: Console, enabled: bool) -> None:
+        self.console = console
+        self.enabled = enabled and console.is_terminal
+        self.state: dict[str, Any] = {}
+        self._last_line = 0.0
+        self.live: Live | None = None
+
+    def __call__(self, **kw: Any) -> None:
+        self.state.update(kw)
+        if self.live is not None:
+            self.live.update(self.render())
+        elif time.monotonic() - self._last_line > 2.0:
+            self._last_line = time.monotonic()
+            self.console.print(self.line())
+
+    def line(self) -> str:
+        s = self.state
+        pe = s.get("pe")
+        return (
+            f"t={s.get('t_s', 0.0):6.1f}s  skill={s.get('skill', '-')}  {s.get('status', '')}  "
+            f"subgoal={s.get('subgoal', '-')}  PE={'-' if pe is None else f'{pe:.0f}'}  "
+            f"speed={s.get('speed_m_s', 0.0):.2f} m/s  mode={s.get('mode', '-')}"
+        )
+
+    def render(self) -> Table:
+        t = Table(title="i2s-flight mission", show_header=False)
+        for k in ("t_s", "skill", "status", "subgoal", "pe", "speed_m_s", "mode", "height_m"):
+            v = self.state.get(k, "-")
+            t.add_row(k, f"{v:.2f}" if isinstance(v, float) else str(v))
+        return t
+
+
+def fly(opts: FlyOptions) -> int:
+    console = Console(stderr=True)
+    # 1. Validate everything before touching a socket.
+    try:
+        mission = load_mission(opts.path)
+    except MissionError as e:
+        console.print(f"[red]invalid mission[/red]\n{e}")
+        return EXIT_INVALID
+    except OSError as e:
+        console.print(f"[red]cannot read mission {opts.path}: {e}[/red]")
+        return EXIT_INVALID
+    connection = opts.connect or mission.vehicle.connection or SITL_CONNECTION
+    try:
+        _check_names(mission, opts)
+    except (KeyError, ValueError) as e:
+        console.print(f"[red]invalid mission or option: {e}[/red]")
+        return EXIT_INVALID
+
+    from i2s_flight.flightlog import RunFolder, plot_run
+
+    run = RunFolder(opts.out, mission.name)
+    console.print(f"run folder: {run.path}")
+    sitl = None
+    try:
+        if connection == SITL_CONNECTION:
+            from mission_skills.embedded_sitl import EmbeddedSitl, SitlOptions
+
+            cam = mission.camera
+            sitl = EmbeddedSitl(
+                SitlOptions(
+                    world="door", seed=opts.seed, autopilot=opts.sitl_autopilot,
+                    width=cam.width, height=cam.height, rate_hz=cam.fps, pitch_up_deg=cam.mount.pitch_up_deg,
+                ),
+                record_path=run.path / "judge.json",
+            )
+            console.print(f"starting the embedded SITL (door world, seed {opts.seed}, {opts.sitl_autopilot}, lockstep)")
+            sitl.start()
+            connection = sitl.url
+        progress = Progress(console, opts.live)
+        report, code = asyncio.run(_fly_async(mission, opts, connection, sitl, run, progress))
+    finally:
+        if sitl is not None:
+            sitl.stop()
+    summary: dict[str, Any] = {
+        "mission": mission.name,
+        "file": str(opts.path),
+        "connection": connection,
+        "seed": opts.seed,
+        "foresight": opts.foresight or (mission.foresight.backend if mission.foresight else None),
+        **report,
+    }
+    if sitl is not None:
+        summary["sitl"] = sitl.outcome()
+        outcome = (summary["sitl"] or {}).get("outcome", "unknown")
+        summary["outcome"] = outcome
+        if code == EXIT_OK and outcome != "crossed":
+            code = EXIT_FAILED
+    else:
+        summary["outcome"] = "completed" if code == EXIT_OK else "failed"
+    summary["exit_code"] = code
+    run.write_summary(summary)
+    if opts.plots:
+        try:
+            plot_run(run)
+        except Exception as e:  # plots are a convenience; never fail a flight on them
+            log.warning("plots failed: %s", e)
+    colour = "green" if code == EXIT_OK else "red"
+    console.print(f"[{colour}]mission {mission.name}: {summary['outcome']} (exit {code})[/{colour}]  {run.path}")
+    return code
+
+
+def _check_names(mission: Mission, opts: FlyOptions) -> None:
+    """Backend names exist (registries), before anything connects."""
+    import i2s_flight.autopilot  # noqa: F401
+    import i2s_flight.camera  # noqa: F401
+    import i2s_flight.foresight  # noqa: F401
+    import i2s_flight.servo  # noqa: F401  (registers the controllers)
+    from i2s_flight.autopilot.base import AUTOPILOTS
+    from i2s_flight.camera.base import CAMERAS
+    from i2s_flight.foresight.base import FORESIGHTS
+    from i2s_flight.servo.base import CONTROLLERS
+    from mission_skills.wiring import FORESIGHT_BUILDERS
+
+    ap = opts.autopilot or mission.vehicle.autopilot
+    if ap not in AUTOPILOTS:
+        raise KeyError(f"--autopilot / vehicle.autopilot: unknown {ap!r}; known: {', '.join(AUTOPILOTS.names())}")
+    if mission.camera.backend not in CAMERAS:
+        raise KeyError(f"camera.backend: unknown {mission.camera.backend!r}; known: {', '.join(CAMERAS.names())}")
+    fs = opts.foresight or (mission.foresight.backend if mission.foresight else None)
+    if fs is not None and fs not in FORESIGHTS and fs not in FORESIGHT_BUILDERS:
+        raise KeyError(f"--foresight / foresight.backend: unknown {fs!r}; known: {', '.join(FORESIGHTS.names())}")
+    for i, step in enumerate(mission.steps):
+        name = getattr(step, "controller", None)
+        if opts.controller:
+            step_ctl = opts.controller
+            if name is not None:
+                object.__setattr__(step, "controller", step_ctl)
+            name = step_ctl if name is not None else None
+        if name is not None and name not in CONTROLLERS:
+            raise KeyError(f"steps[{i}].controller: unknown {name!r}; known: {', '.join(CONTROLLERS.names())}")
+
+
+async def _fly_async(mission: Mission, opts: FlyOptions, url: str, sitl: Any, run: Any, progress: Progress) -> tuple[dict[str, Any], int]:
+    from i2s_flight.autopilot import open_autopilot
+    from i2s_flight.autopilot.base import AutopilotError
+    from i2s_flight.link.config import ZenohSettings, open_session
+    from i2s_flight.runtime import FlightRuntime, LinkLost, RuntimeConfig
+    from mission_skills.runner import run_mission
+    from mission_skills.skill import SkillContext
+    from mission_skills.wiring import FlightEnv, build_camera, build_foresight, mount_of
+
+    flightlog = run.open_log()
+    session = None
+    ap = open_autopilot(opts.autopilot or mission.vehicle.autopilot, url)
+    camera = foresight = None
+    try:
+        # 3. Connect: every wait has a timeout.
+        await ap.connect(timeout_s=mission.vehicle.connect_timeout_s)
+        await ap.wait_ready(timeout_s=mission.vehicle.connect_timeout_s)
+        flightlog.event("connected", url=url, autopilot=ap.name)
+        endpoint = sitl.zenoh_endpoint if sitl is not None else mission.camera.options.get("endpoint", "tcp/127.0.0.1:7447")
+        session = open_session(ZenohSettings.client(endpoint))
+        env = FlightEnv(session=session, simulated=sitl is not None, lockstep=sitl is not None and sitl.options.lockstep)
+        camera = build_camera(mission, env)
+        await camera.start()
+        foresight = build_foresight(mission, env, opts.foresight)
+        rt = FlightRuntime(ap, camera, mission.limits, flightlog, RuntimeConfig())
+        T_body_cam = mount_of(mission.camera).T_body_cam
+
+        def on_progress(**kw: Any) -> None:
+            t = ap.telemetry()
+            kw.setdefault("t_s", rt.now())
+            kw.update(mode=t.mode, height_m=float(t.height_m) if math.isfinite(t.height_m) else float("nan"),
+                      speed_m_s=float((t.v_ned_m_s[:2] ** 2).sum() ** 0.5) if math.isfinite(t.v_ned_m_s[0]) else 0.0)
+            progress(**kw)
+
+        ctx = SkillContext(rt=rt, camera=camera, foresight=foresight, flightlog=flightlog, run=run,
+                           T_body_cam=T_body_cam, seed=opts.seed, progress=on_progress)
+        loop = asyncio.get_running_loop()
+        loop.add_signal_handler(signal.SIGINT, rt.abort, "SIGINT: hold, then land")
+        try:
+            with _live(progress):
+                report = await rt.run(lambda rt: run_mission(mission, ctx))
+        finally:
+            loop.remove_signal_handler(signal.SIGINT)
+        flightlog.event("mission ended", ok=report.ok, failure=report.failure)
+        return {"ok": report.ok, "report": report.to_json(), "faults": [str(f) for f in rt.faults],
+                "setpoints_sent": rt.stream.sent}, (EXIT_OK if report.ok else EXIT_FAILED)
+    except LinkLost as e:
+        flightlog.fault(f"link lost: {e}")
+        return {"ok": False, "failure": str(e)}, EXIT_LINK_LOST
+    except (AutopilotError, TimeoutError, RuntimeError, ValueError, KeyError) as e:
+        flightlog.fault(f"{type(e).__name__}: {e}")
+        log.error("mission failed: %s: %s", type(e).__name__, e)
+        return {"ok": False, "failure": f"{type(e).__name__}: {e}"}, EXIT_FAILED
+    finally:
+        for part in (foresight, camera):
+            if part is not None:
+                try:
+                    await part.close()
+                except Exception:  # closing must not hide the flight's result
+                    log.debug("close failed", exc_info=True)
+        await ap.close()
+        if session is not None:
+            session.close()
+        flightlog.close()
+
+
+class _live:
+    def __init__(self, progress: Progress) -> None:
+        self.progress = progress
+
+    def __enter__(self) -> None:
+        if self.progress.enabled:
+            self.progress.live = Live(self.progress.render(), console=self.progress.console, refresh_per_second=4)
+            self.progress.live.__enter__()
+
+    def __exit__(self, *exc: object) -> None:
+        if self.progress.live is not None:
+            self.progress.live.__exit__(None, None, None)
+            self.progress.live = None
+
+
+def main(argv: list[str] | None = None) -> int:  # pragma: no cover - thin
+    return fly(FlyOptions(path=Path((argv or sys.argv[1:])[0])))

@@ -1,0 +1,175 @@
+"""The paper's Algorithm 1: imagine a subgoal, servo to it, repeat until the subgoals stop
+changing (the foresight "has arrived") or the subgoal budget is spent.
+
+1. Imagine ``I_g`` from the current view and the prompt. The foresight may be slow or
+   remote: it runs as a task while the vehicle holds and frames keep being acknowledged.
+2. If ``I_g`` differs from the previous subgoal by less than ``eps_p``: arrived, done.
+3. Servo towards ``I_g`` (one controller step per frame, off the event loop) until the
+   photometric error is below ``eps_phi`` or ``servo_max_steps`` steps have run.
+4. Back to 1.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import inspect
+import math
+import time
+
+import numpy as np
+
+from i2s_flight.foresight.base import (
+    ForesightError,
+    ForesightTimeout,
+    Observation,
+    Subgoal,
+    subgoal_difference,
+)
+from i2s_flight.frames import euler_to_matrix, quat_to_matrix
+from i2s_flight.servo.base import CONTROLLERS, Controller, ServoObservation
+from i2s_flight.servo.dof import DofSpec, body_command_from_twist
+from i2s_flight.types import Frame
+from mission_skills import schema
+from mission_skills.skill import SKILLS, SkillContext, SkillResult
+
+#: A subgoal that takes longer than this to imagine aborts the skill (then hold, land).
+DEFAULT_FORESIGHT_TIMEOUT_S = 30.0
+#: Consecutive controller failures (exceptions, NaN) tolerated before the skill aborts.
+MAX_CONTROLLER_FAULTS = 5
+
+
+def _level_from_body(q_ned_frd: np.ndarray) -> np.ndarray | None:
+    """R_level_body: the current roll/pitch (the body relative to its yaw-aligned level frame)."""
+    if not np.all(np.isfinite(q_ned_frd)):
+        return None
+    R = quat_to_matrix(q_ned_frd)
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    return euler_to_matrix(0.0, 0.0, yaw).T @ R
+
+
+@SKILLS.register("imagine_servo")
+class ImagineServo:
+    name = "imagine_servo"
+
+    def __init__(self, step: schema.ImagineServo) -> None:
+        self.step = step
+
+    def make_controller(self, ctx: SkillContext) -> Controller:
+        return CONTROLLERS.create(
+            self.step.controller,
+            dof=DofSpec.multirotor4(ctx.T_body_cam),
+            seed=ctx.seed,
+            **self.step.controller_options,
+        )
+
+    async def _imagine(self, ctx: SkillContext, frame: Frame, deadline_s: float) -> Subgoal:
+        """Imagine while holding; keep acknowledging frames so a lockstep sim runs on."""
+        assert ctx.foresight is not None
+        rt = ctx.rt
+        rt.hold("skill_hold")
+        task = asyncio.ensure_future(ctx.foresight.imagine(Observation(frame), self.step.prompt))
+        timeout_s = min(ctx.foresight_timeout_s, max(0.0, deadline_s - rt.now()))
+        start_wall, start_t = time.monotonic(), rt.now()
+        last = frame.index
+        rt.frame_done(frame)
+        try:
+            while not task.done():
+                rt.check()
+                # Both clocks: sim time may run faster or slower than the wall.
+                if rt.now() - start_t > timeout_s and time.monotonic() - start_wall > min(timeout_s, 1.0):
+                    raise ForesightTimeout(f"foresight {ctx.foresight.name!r}: no subgoal within {timeout_s:.1f} s")
+                rt.hold("skill_hold")
+                try:
+                    f = await rt.next_frame(last, timeout_s=0.1)
+                    last = f.index
+                    rt.frame_done(f)
+                except TimeoutError:
+                    await asyncio.sleep(0)
+            return task.result()
+        finally:
+            if not task.done():
+                task.cancel()
+                await asyncio.gather(task, return_exceptions=True)
+
+    async def run(self, ctx: SkillContext) -> SkillResult:
+        if ctx.foresight is None:
+            return SkillResult(False, "imagine_servo needs a foresight backend (mission: foresight:)")
+        rt, st = ctx.rt, self.step
+        if not rt.offboard:
+            await rt.enter_offboard()
+        controller = self.make_controller(ctx)
+        controller.reset(ctx.seed)
+        deadline = rt.now() + st.timeout_s
+        previous: Subgoal | None = None
+        total_steps, last_index = 0, -1
+        pe_history: list[float] = []
+        with rt.consume_frames():
+            for k in range(st.subgoal_budget):
+                if rt.now() > deadline:
+                    rt.hold("skill_hold")
+                    return SkillResult(False, f"timeout after {st.timeout_s:.0f} s at subgoal {k}", {"subgoals": k})
+                frame = await rt.next_frame(last_index)
+                ctx.progress(skill=self.name, subgoal=k, status="imagining")
+                try:
+                    subgoal = await self._imagine(ctx, frame, deadline)
+                except ForesightError as e:
+                    rt.hold("skill_hold")
+                    raise rt.fault("foresight", str(e)) from e
+                if ctx.run is not None:
+                    ctx.run.save_image("subgoals", f"{k:03d}", subgoal.rgb)
+                diff = subgoal_difference(previous, subgoal) if previous is not None else math.inf
+                if ctx.flightlog is not None:
+                    ctx.flightlog.write("subgoal", t_s=rt.now(), subgoal=k, difference=diff, source=subgoal.source, info=subgoal.info)
+                if diff < st.eps_p:
+                    rt.hold("skill_hold")
+                    return SkillResult(True, f"arrived: subgoal {k} differs by {diff:.0f} < eps_p {st.eps_p:g}", {"subgoals": k, "pe": pe_history})
+                previous = subgoal
+                pe, last_index, n = await self._servo(ctx, controller, subgoal, k, total_steps, deadline)
+                total_steps += n
+                pe_history.append(pe)
+                if ctx.run is not None and rt._frame is not None:
+                    ctx.run.save_image("reached", f"{k:03d}", rt._frame.rgb)
+        rt.hold("skill_hold")
+        return SkillResult(True, f"subgoal budget {st.subgoal_budget} spent", {"subgoals": st.subgoal_budget, "pe": pe_history})
+
+    async def _servo(self, ctx: SkillContext, controller: Controller, subgoal: Subgoal, k: int, step0: int, deadline: float) -> tuple[float, int, int]:
+        rt, st = ctx.rt, self.step
+        prev_frame: Frame | None = None
+        # Controllers that solve in 4 DoF take the current roll/pitch (keyword-only extra).
+        takes_attitude = "R_level_body" in inspect.signature(controller.step).parameters
+        pe, faults, n = math.inf, 0, 0
+        last_index = -1
+        for n in range(1, st.servo_max_steps + 1):
+            rt.check()
+            if rt.now() > deadline:
+                break
+            frame = await rt.next_frame(last_index)
+            last_index = frame.index
+            obs = ServoObservation(current=frame, goal_rgb=subgoal.rgb, previous=prev_frame)
+            kw = {"R_level_body": _level_from_body(ctx.autopilot.telemetry().q_ned_frd)} if takes_attitude else {}
+            try:
+                out = await asyncio.to_thread(controller.step, obs, **kw)
+                cmd = body_command_from_twist(out.twist, rt.now(), "servo")
+                if not (np.all(np.isfinite(cmd.v_body_frd_m_s)) and math.isfinite(cmd.yaw_rate_rad_s)):
+                    raise ValueError(f"controller {controller.name!r} returned a non-finite command {cmd}")
+            except ValueError as e:
+                faults += 1
+                rt.hold("skill_hold")
+                rt.fault("controller", str(e))
+                rt.frame_done(frame)
+                if faults >= MAX_CONTROLLER_FAULTS:
+                    raise rt.fault("controller", f"{faults} consecutive failures; last: {e}") from e
+                continue
+            faults = 0
+            rt.command(cmd)
+            rt.frame_done(frame)
+            pe = out.photometric_error
+            if ctx.flightlog is not None:
+                ctx.flightlog.servo(step=step0 + n, subgoal=k, photometric_error=pe, twist=out.twist, t_s=rt.now(), timings_s=out.timings_s)
+            ctx.progress(skill=self.name, subgoal=k, pe=pe, step=n, status="servoing")
+            if pe < st.eps_phi:
+                break
+            prev_frame = frame
+        rt.hold("skill_hold")
+        return pe, last_index, n
+

@@ -1,0 +1,118 @@
+"""Chains a mission's steps. On a failed or aborted step: hold, then land.
+
+1. Build each step's skill from the registry (validated steps only reach here).
+2. Run it through the runtime so an abort (SIGINT, a watchdog) cancels it.
+3. On failure: hold (zero velocity through the governor) for a moment, leave offboard,
+   land and wait for the ground. With the link lost nothing more is sent.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+from i2s_flight.autopilot.base import AutopilotError
+from i2s_flight.camera.base import CameraError
+from i2s_flight.foresight.base import ForesightError
+from i2s_flight.runtime import FlightFault, LinkLost
+from mission_skills import basic, imagine_servo  # noqa: F401  (register the skills)
+from mission_skills.schema import Mission
+from mission_skills.skill import SKILLS, SkillContext, SkillResult
+
+log = logging.getLogger(__name__)
+
+#: Errors a skill may end in; anything else is a bug and propagates (after the safe end).
+SKILL_ERRORS = (FlightFault, AutopilotError, CameraError, ForesightError, TimeoutError)
+HOLD_BEFORE_LAND_S = 1.0
+
+
+@dataclass
+class StepReport:
+    index: int
+    skill: str
+    ok: bool
+    detail: str
+    t_start_s: float
+    t_end_s: float
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class MissionReport:
+    ok: bool
+    steps: list[StepReport]
+    failure: str = ""
+    safe_end: str = ""  # what the runner did after a failure: "landed", "link lost", ...
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "ok": self.ok,
+            "failure": self.failure,
+            "safe_end": self.safe_end,
+            "steps": [s.__dict__ for s in self.steps],
+        }
+
+
+async def run_mission(mission: Mission, ctx: SkillContext) -> MissionReport:
+    rt = ctx.rt
+    reports: list[StepReport] = []
+    for i, step in enumerate(mission.steps):
+        skill = SKILLS.create(step.skill, step=step)
+        t0 = rt.now()
+        _log_skill(ctx, i, skill.name, "start")
+        ctx.progress(skill=skill.name, step_index=i, status="start")
+        try:
+            result = await rt.abortable(skill.run(ctx))
+        except SKILL_ERRORS as e:
+            result = SkillResult(False, f"{type(e).__name__}: {e}")
+        except BaseException:
+            await _safe_end(ctx)
+            raise
+        reports.append(StepReport(i, skill.name, result.ok, result.detail, t0, rt.now(), _jsonable(result.data)))
+        _log_skill(ctx, i, skill.name, "ok" if result.ok else "failed", detail=result.detail)
+        if not result.ok:
+            where = mission.where(("steps", i)) if hasattr(mission, "where") else f"steps[{i}]"
+            failure = f"{where}: {skill.name} failed: {result.detail}"
+            log.error("%s", failure)
+            return MissionReport(False, reports, failure, await _safe_end(ctx))
+    return MissionReport(True, reports)
+
+
+async def _safe_end(ctx: SkillContext) -> str:
+    rt = ctx.rt
+    if rt.link_lost:
+        return "link lost: nothing sent"
+    rt.clear_abort()
+    try:
+        t = ctx.autopilot.telemetry()
+        if not t.in_air and not t.armed:
+            return "on the ground"
+        if rt.offboard:
+            rt.hold("hold")
+            await rt.sleep(HOLD_BEFORE_LAND_S)
+            await rt.leave_offboard()
+        await ctx.autopilot.land(wait=True)
+        return "held, then landed"
+    except (AutopilotError, FlightFault, TimeoutError) as e:
+        if isinstance(e, LinkLost):
+            return "link lost while landing"
+        log.error("safe end failed: %s", e)
+        return f"landing failed: {e}"
+
+
+def _log_skill(ctx: SkillContext, index: int, name: str, status: str, **extra: Any) -> None:
+    if ctx.flightlog is not None:
+        ctx.flightlog.skill(name, status, index=index, **extra)
+
+
+def _jsonable(data: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        if isinstance(v, (int, float, str, bool)) or v is None:
+            out[k] = v
+        elif isinstance(v, (list, tuple)):
+            out[k] = [float(x) if isinstance(x, (int, float)) else str(x) for x in v]
+        else:
+            out[k] = str(v)
+    return out

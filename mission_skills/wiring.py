@@ -1,0 +1,134 @@
+"""Build the app's parts from a validated mission: camera, foresight, controller context.
+
+Backends are looked up by name; the few that need more than their mission options (the
+privileged oracle needs the simulator's door and Zenoh session) get it from a builder
+registered here, so the flight code never asks which backend it holds.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from i2s_flight.camera.base import CAMERAS, Camera
+from i2s_flight.foresight.base import FORESIGHTS, Foresight
+from i2s_flight.frames import CameraMount
+from i2s_flight.link import keys
+from i2s_flight.registry import Registry
+from i2s_flight.types import Intrinsics
+from mission_skills.schema import CameraConfig, Mission
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class FlightEnv:
+    """Where the mission flies: the Zenoh session (SITL or drone), vehicle and camera names,
+    and whether the vehicle is simulated (privileged backends are refused otherwise)."""
+
+    session: Any
+    vehicle: str = "uav0"
+    camera: str = "front"
+    simulated: bool = True
+    lockstep: bool = False
+
+
+def intrinsics_of(cam: CameraConfig) -> Intrinsics:
+    if cam.intrinsics is not None:
+        k = cam.intrinsics
+        return Intrinsics(k.fx, k.fy, k.cx, k.cy, cam.width, cam.height)
+    return Intrinsics.from_fov(cam.width, cam.height, cam.vfov_deg or 60.0)
+
+
+def mount_of(cam: CameraConfig) -> CameraMount:
+    return CameraMount(pitch_up_deg=cam.mount.pitch_up_deg, offset_frd_m=tuple(cam.mount.offset_frd_m))  # type: ignore[arg-type]
+
+
+def build_camera(mission: Mission, env: FlightEnv) -> Camera:
+    cam = mission.camera
+    opts: dict[str, Any] = dict(cam.options)
+    if cam.backend in ("zenoh", "zenoh_stream"):
+        opts.setdefault("vehicle", env.vehicle)
+        opts.setdefault("camera", env.camera)
+        opts.setdefault("session", env.session)
+        opts.setdefault("intrinsics", intrinsics_of(cam))
+        opts.setdefault("lockstep", env.lockstep)
+    return CAMERAS.create(cam.backend, **opts)
+
+
+ForesightBuilder = Callable[[dict[str, Any], FlightEnv], Foresight]
+FORESIGHT_BUILDERS: Registry[Foresight] = Registry("foresight builder")
+
+
+def world_info(env: FlightEnv, timeout_s: float = 5.0) -> dict[str, Any]:
+    """The simulator's world (door geometry), through its privileged queryable."""
+    for reply in env.session.get(keys.world_info(env.vehicle), timeout=timeout_s):
+        if reply.ok is not None:
+            return dict(json.loads(reply.ok.payload.to_bytes()))
+    raise RuntimeError(f"no simulator answered {keys.world_info(env.vehicle)} within {timeout_s} s")
+
+
+@FORESIGHT_BUILDERS.register("oracle")
+def _oracle(options: dict[str, Any], env: FlightEnv) -> Foresight:
+    if not env.simulated:
+        raise ValueError("foresight 'oracle' is privileged (simulator only); use ip2p or remote on a vehicle")
+    door = options.pop("door", None) or world_info(env).get("door")
+    if door is None:
+        raise ValueError("foresight 'oracle': the simulated world has no door")
+    return FORESIGHTS.create("oracle", door=door, vehicle=env.vehicle, camera=env.camera, session=env.session, **options)
+
+
+class _SimFinalImage:
+    """``final-image`` without an image file, in the simulator: the true final view (the
+    oracle path's last waypoint), rendered once: the paper's RTVS baseline."""
+
+    name = "final-image"
+    privileged = True
+
+    def __init__(self, oracle: Any) -> None:
+        self._oracle = oracle
+        self._image: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._image = None
+
+    async def imagine(self, observation: Any, prompt: str) -> Any:
+        from i2s_flight.foresight.base import Subgoal
+        from i2s_flight.foresight.oracle import _T_from_pose
+
+        if self._image is None:
+            pose = observation.frame.pose_true
+            if pose is None:
+                raise ValueError("final-image in the simulator needs frame.pose_true")
+            path = self._oracle.plan(_T_from_pose(pose))
+            view = await self._oracle.view_at(path.waypoints[-1])
+            self._image = view.rgb
+        return Subgoal(self._image, observation.frame.stamp_s, self.name, {"final": True})
+
+    async def close(self) -> None:
+        await self._oracle.close()
+
+
+@FORESIGHT_BUILDERS.register("final-image")
+def _final_image(options: dict[str, Any], env: FlightEnv) -> Foresight:
+    if "image" in options:
+        return FORESIGHTS.create("final-image", **options)
+    if not env.simulated:
+        raise ValueError("foresight 'final-image': give options.image (a goal image file) on a vehicle")
+    return _SimFinalImage(_oracle({}, env))  # type: ignore[return-value]
+
+
+def build_foresight(mission: Mission, env: FlightEnv, override: str | None = None) -> Foresight | None:
+    if mission.foresight is None and override is None:
+        return None
+    name = override or (mission.foresight.backend if mission.foresight else "")
+    options = dict(mission.foresight.options) if mission.foresight and not override else {}
+    options.pop("timeout_s", None)
+    if name in FORESIGHT_BUILDERS:
+        return FORESIGHT_BUILDERS.create(name, options=options, env=env)
+    return FORESIGHTS.create(name, **options)

@@ -1,0 +1,94 @@
+"""``i2s-flight sitl``: run the shim in the foreground until Ctrl-C."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from pathlib import Path
+
+from rich.console import Console
+
+log = logging.getLogger(__name__)
+
+
+def run_sitl(
+    *,
+    world: str,
+    seed: int,
+    lockstep: bool,
+    speed: float,
+    autopilot: str,
+    instance: int,
+    zenoh_endpoint: str | None,
+    camera: dict[str, float] | None,
+    gui: bool,
+    record: Path | None,
+) -> int:
+    from i2s_flight.frames import CameraMount
+    from sitl.camera import CameraSpec
+    from sitl.sim import SimConfig, Simulator
+
+    console = Console(stderr=True)
+    try:
+        spec = None
+        if camera is not None:
+            spec = CameraSpec(
+                width=int(camera["width"]),
+                height=int(camera["height"]),
+                rate_hz=float(camera["rate_hz"]),
+                mount=CameraMount(pitch_up_deg=float(camera["pitch_up_deg"])),
+            )
+        cfg = SimConfig(
+            world=world,
+            seed=seed,
+            autopilot=autopilot,
+            instance=instance,
+            lockstep=lockstep,
+            speed=speed,
+            camera=spec,
+            zenoh_endpoint=zenoh_endpoint,
+            record_path=record,
+            gui=gui,
+        )
+        sim = Simulator(cfg)
+    except (ValueError, KeyError, OSError) as e:
+        console.print(f"[red]sitl: {e}[/red]")
+        return 2
+    p = sim.ports
+    console.print(
+        f"[bold]i2s-flight SITL[/bold] world={world} seed={seed} autopilot={autopilot} "
+        f"{'lockstep' if lockstep else f'speed x{speed:g}'}\n"
+        f"  MAVLink API:  udp {p.host}:{p.api_local} -> {p.api_remote}  (client: udpin://0.0.0.0:{p.api_remote})\n"
+        f"  MAVLink GCS:  udp {p.host}:{p.gcs_local} -> {p.gcs_remote}  (QGroundControl / mavproxy.py --master=udpin:0.0.0.0:{p.gcs_remote})\n"
+        f"  Zenoh:        {zenoh_endpoint or 'off'}   Ctrl-C stops."
+    )
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    sim.start()
+    # A parent process (the embedded SITL of `i2s-flight mission`) waits for this line.
+    print(f"SITL READY instance={instance} zenoh={zenoh_endpoint or 'off'}", flush=True)
+    try:
+        last = time.monotonic()
+        while not stop.wait(0.2):
+            if sim.error is not None:
+                console.print(f"[red]sitl: simulator loop died: {sim.error!r}[/red]")
+                return 1
+            if time.monotonic() - last > 5.0:
+                last = time.monotonic()
+                st = sim.vehicle.state
+                log.info(
+                    "t=%.1f s mode=%s armed=%s p_ned=(%.2f, %.2f, %.2f) outcome=%s",
+                    sim.t_s,
+                    sim.commander.mode.name,
+                    sim.commander.armed,
+                    *st.p_ned_m,
+                    sim.outcome.value,
+                )
+    finally:
+        sim.stop()
+        signal.signal(signal.SIGINT, previous)
+    console.print("sitl: stopped cleanly")
+    return 0
