@@ -1,0 +1,292 @@
+"""The SITL loop: physics, flight modes, MAVLink, camera and judge, one tick at a time.
+
+One tick (``1 / rate_hz`` of sim time):
+1. MAVLink: read what arrived, answer, send due telemetry.
+2. Commander: flight-mode logic -> control target.
+3. Vehicle: cascaded controller + rigid-body physics.
+4. World: collision check; judge: crossed / collision / out of bounds / timeout.
+5. Camera (at its own rate): render, publish, and in lockstep wait for the ack.
+6. Pacing: real time times ``speed``, or none in lockstep.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pybullet as pb
+
+from i2s_flight.frames import matrix_to_quat
+from i2s_flight.link import keys
+from i2s_flight.link.config import ZenohSettings, open_session
+from i2s_flight.types import Frame, Pose
+from sitl.camera import CameraRenderer, CameraSpec, T_ned_cam
+from sitl.clock import LockstepGate, RealtimePacer
+from sitl.commander import Commander
+from sitl.judge import EpisodeResult, Judge, Outcome
+from sitl.mavlink_px4 import MavlinkEndpoint, MavlinkPorts
+from sitl.params import ParamStore
+from sitl.vehicle import ControlTarget, QuadParams, Quadrotor, VehicleState
+from sitl.world import World, build_world
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SimConfig:
+    world: str = "door"
+    seed: int = 0
+    autopilot: str = "px4"  # or "ardupilot"
+    instance: int = 0  # PX4 SITL instance: every MAVLink port is offset by it
+    lockstep: bool = False
+    speed: float = 1.0
+    lockstep_timeout_s: float = 1.0
+    camera: CameraSpec | None = field(default_factory=CameraSpec)
+    zenoh_endpoint: str | None = "tcp/127.0.0.1:7447"  # None: no Zenoh (MAVLink only)
+    vehicle_name: str = "uav0"
+    crash_on_collision: bool = True
+    episode_timeout_s: float = 600.0
+    record_path: Path | None = None  # judge JSON record
+    clock_rate_hz: float = 50.0
+    gui: bool = False  # PyBullet GUI window (needs a display)
+
+    def __post_init__(self) -> None:
+        if self.autopilot not in ("px4", "ardupilot"):
+            raise ValueError(
+                f"SimConfig.autopilot: expected px4 or ardupilot, got {self.autopilot!r}"
+            )
+        if not self.speed > 0:
+            raise ValueError(f"SimConfig.speed: must be > 0, got {self.speed}")
+        if not 0 <= self.instance < 200:
+            raise ValueError(f"SimConfig.instance: expected 0..199, got {self.instance}")
+
+
+class Simulator:
+    """A PX4-looking (or ArduPilot-looking) vehicle in a PyBullet world."""
+
+    def __init__(self, config: SimConfig | None = None) -> None:
+        self.config = cfg = config or SimConfig()
+        self.client_id = pb.connect(pb.GUI if cfg.gui else pb.DIRECT)
+        self._closed = False
+        try:
+            self.world: World = build_world(cfg.world, cfg.seed, self.client_id)
+            self.vehicle = Quadrotor(
+                QuadParams(),
+                VehicleState.at_rest(
+                    np.asarray(self.world.spawn_p_ned_m, dtype=float), self.world.spawn_yaw_rad
+                ),
+            )
+            self.params = ParamStore(cfg.autopilot)
+            self.commander = Commander(
+                self.params,
+                np.asarray(self.world.spawn_p_ned_m, dtype=float),
+                self.world.spawn_yaw_rad,
+                cfg.autopilot,
+            )
+            self.ports = MavlinkPorts.for_instance(cfg.instance)
+            self.endpoint = MavlinkEndpoint(self.commander, self.params, self.ports, cfg.autopilot)
+            self.judge = Judge(self.world, timeout_s=cfg.episode_timeout_s)
+            self.renderer = CameraRenderer(self.world, cfg.camera) if cfg.camera else None
+            self.gate = LockstepGate(cfg.lockstep_timeout_s)
+            self.pacer = RealtimePacer(cfg.speed)
+            self._zenoh: Any = None
+            self._zenoh_parts: list[Any] = []
+            if cfg.zenoh_endpoint:
+                self._open_zenoh(cfg.zenoh_endpoint)
+        except BaseException:
+            self._disconnect()
+            raise
+        self.t_s = 0.0
+        self.frame_index = -1
+        self.ticks = 0
+        self.frames_rendered = 0
+        self.render_time_s = 0.0
+        self._next_frame_t = 0.0
+        self._next_clock_t = 0.0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self.error: BaseException | None = None
+        # Frames are still rendered but not published while set: a camera that stops with
+        # MAVLink alive (the camera-fault tests).
+        self.camera_paused = False
+
+    # --- Zenoh -----------------------------------------------------------------
+    def _open_zenoh(self, endpoint: str) -> None:
+        from sitl.camera_service import CameraPublisher, RenderQueryable
+
+        cfg = self.config
+        self._zenoh = open_session(ZenohSettings.server(endpoint))
+        v = cfg.vehicle_name
+        self._clock_pub = self._zenoh.declare_publisher(keys.clock(v))
+        self._judge_pub = self._zenoh.declare_publisher(keys.judge(v))
+        self._state_pub = self._zenoh.declare_publisher(keys.state_true(v))
+        self._cam_pub = CameraPublisher(self._zenoh, v, cfg.camera) if cfg.camera else None
+        if self.renderer is not None:
+            self._zenoh_parts.append(
+                RenderQueryable(self._zenoh, v, self.renderer, clock=lambda: self.t_s)
+            )
+
+        world_json = json.dumps(self.world.to_json()).encode()
+        self._zenoh_parts.append(
+            self._zenoh.declare_queryable(
+                keys.world_info(v), lambda q: q.reply(q.key_expr, world_json)
+            )
+        )
+
+        def on_ack(sample: Any) -> None:
+            try:
+                self.gate.ack(int(sample.payload.to_bytes().decode("ascii")))
+            except (ValueError, UnicodeDecodeError):
+                log.warning(
+                    "lockstep ack: not an integer frame index: %r", sample.payload.to_bytes()[:32]
+                )
+
+        self._zenoh_parts.append(self._zenoh.declare_subscriber(keys.lockstep_ack(v), on_ack))
+
+    # --- one tick -------------------------------------------------------------
+    def step(self) -> None:
+        cfg = self.config
+        dt_s = self.vehicle.dt_s
+        prev_p = self.vehicle.state.p_ned_m.copy()
+        self.endpoint.service(self.t_s, time.monotonic(), self.vehicle.state)
+        target: ControlTarget = self.commander.update(self.t_s, self.vehicle.state)
+        self.vehicle.step(target)
+        self.t_s += dt_s
+        self.ticks += 1
+        st = self.vehicle.state
+        collision = None
+        if not st.on_ground or np.linalg.norm(st.v_ned_m_s) > 0.05:
+            collision = self.world.vehicle_collision(st.p_ned_m, st.q_ned_frd)
+        if collision and cfg.crash_on_collision and not st.crashed:
+            self.vehicle.crash()
+            self.commander.notify_crash(self.t_s, collision)
+        if self.judge.result is None and self.judge.update(self.t_s, prev_p, st.p_ned_m, collision):
+            self._publish_judge(self.judge.result)
+        if self._zenoh is not None and self.t_s >= self._next_clock_t:
+            self._next_clock_t += 1.0 / cfg.clock_rate_hz
+            self._clock_pub.put(json.dumps({"t_s": self.t_s}).encode())
+        if self.renderer is not None and self.t_s >= self._next_frame_t:
+            self._next_frame_t += 1.0 / self.renderer.spec.rate_hz
+            self._camera_frame()
+
+    def _camera_frame(self) -> Frame:
+        assert self.renderer is not None
+        st = self.vehicle.state
+        T = T_ned_cam(st.p_ned_m, st.q_ned_frd, self.renderer.spec.mount)
+        t0 = time.perf_counter()
+        rgb, depth = self.renderer.render(T)
+        self.render_time_s += time.perf_counter() - t0
+        self.frames_rendered += 1
+        self.frame_index += 1
+        frame = Frame(
+            rgb=rgb,
+            stamp_s=self.t_s,
+            intrinsics=self.renderer.spec.intrinsics,
+            index=self.frame_index,
+            pose_true=Pose(T[:3, 3], matrix_to_quat(T[:3, :3]), parent="ned", child="camera"),
+            depth_m=depth,
+        )
+        if self._zenoh is not None and self._cam_pub is not None and not self.camera_paused:
+            self._cam_pub.publish(frame)
+            self._state_pub.put(json.dumps(_state_json(st)).encode())
+            if self.config.lockstep and self.gate.attached:
+                self.gate.wait(self.frame_index)
+                self.pacer.rebase(self.t_s)
+        self.last_frame = frame
+        return frame
+
+    def _publish_judge(self, result: EpisodeResult | None) -> None:
+        if result is None:
+            return
+        log.info("judge: %s (%s) at t=%.2f s", result.outcome.value, result.detail, result.t_s)
+        if self.config.record_path is not None:
+            self.judge.write(self.config.record_path)
+        if self._zenoh is not None:
+            self._judge_pub.put(json.dumps(result.to_json()).encode())
+
+    # --- running ----------------------------------------------------------------
+    def run(self, duration_s: float | None = None) -> None:
+        """Run in the calling thread until stopped (or for ``duration_s`` of sim time)."""
+        end = None if duration_s is None else self.t_s + duration_s
+        self.pacer.rebase(self.t_s)
+        while not self._stop.is_set() and (end is None or self.t_s < end):
+            self.step()
+            if self.ticks % 4 == 0 and self._paced():
+                self.pacer.pace(self.t_s)
+
+    def _paced(self) -> bool:
+        """Real-time pacing applies unless lockstep runs free: with an attached
+        controller (it paces by its acks) or with no camera at all."""
+        if not self.config.lockstep:
+            return True
+        return self.renderer is not None and not self.gate.attached
+
+    def start(self) -> Simulator:
+        """Run in a background thread; errors are kept in ``self.error``."""
+
+        def target() -> None:
+            try:
+                self.run()
+            except BaseException as e:  # surfaced to the owner through .error
+                log.exception("simulator loop died")
+                self.error = e
+
+        self._thread = threading.Thread(target=target, name="sitl", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self.close()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self.config.record_path is not None:
+            self.judge.write(self.config.record_path)  # "running" if the episode never ended
+        self.endpoint.close()
+        for part in self._zenoh_parts:
+            try:
+                part.close() if hasattr(part, "close") else part.undeclare()
+            except Exception:  # closing a half-dead session must not mask the real error
+                log.debug("zenoh close failed", exc_info=True)
+        if self._zenoh is not None:
+            self._zenoh.close()
+        self._disconnect()
+
+    def _disconnect(self) -> None:
+        with contextlib.suppress(pb.error):
+            pb.disconnect(physicsClientId=self.client_id)
+
+    def __enter__(self) -> Simulator:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def outcome(self) -> Outcome:
+        return self.judge.result.outcome if self.judge.result else Outcome.RUNNING
+
+
+def _state_json(st: VehicleState) -> dict[str, Any]:
+    return {
+        "t_s": st.t_s,
+        "p_ned_m": st.p_ned_m.tolist(),
+        "v_ned_m_s": st.v_ned_m_s.tolist(),
+        "q_ned_frd": st.q_ned_frd.tolist(),
+        "w_frd_rad_s": st.w_frd_rad_s.tolist(),
+        "on_ground": st.on_ground,
+        "crashed": st.crashed,
+    }
