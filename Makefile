@@ -1,0 +1,44 @@
+# Two commands do all the set-up on a fresh machine:
+#   make fly    - build .venv and fly the door-crossing mission in the embedded SITL
+#   make test   - build .venv and run the test suite
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+# The CPU wheel of torch lies on this kind of machine's disk; an open range would pull a
+# multi-GB CUDA build, so torch is pinned and installed first.
+TORCH   ?= torch==2.13.0
+EXTRAS  ?= sim,ml,plots,dev
+SEED    ?= 7
+PYTEST_ARGS ?=
+
+.PHONY: fly test test-slow lint bench install clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q $(TORCH)
+	$(BIN)/pip install -q -e '.[$(EXTRAS)]'
+	touch $@
+
+install: $(STAMP)
+
+fly: $(STAMP)
+	$(BIN)/i2s-flight mission mission_skills/missions/door_cross.yaml --seed $(SEED)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow $(PYTEST_ARGS)
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run_all.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
