@@ -13,6 +13,7 @@ Exit status: 0 success (in the SITL's door world: the door was crossed), 1 failu
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import math
 import signal
@@ -131,6 +132,7 @@ def fly(opts: FlyOptions) -> int:
         "file": str(opts.path),
         "connection": connection,
         "seed": opts.seed,
+        "run_dir": str(run.path),
         "foresight": opts.foresight or (mission.foresight.backend if mission.foresight else None),
         **report,
     }
@@ -183,6 +185,21 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
             name = step_ctl if name is not None else None
         if name is not None and name not in CONTROLLERS:
             raise KeyError(f"steps[{i}].controller: unknown {name!r}; known: {', '.join(CONTROLLERS.names())}")
+    foresight_timeout_s(mission)
+
+
+def foresight_timeout_s(mission: Mission) -> float:
+    """``foresight.options.timeout_s``: the longest one subgoal may take to imagine; longer
+    and the skill aborts (hold, land). Default 30 s."""
+    from mission_skills.imagine_servo import DEFAULT_FORESIGHT_TIMEOUT_S
+
+    options = mission.foresight.options if mission.foresight else {}
+    value = options.get("timeout_s", DEFAULT_FORESIGHT_TIMEOUT_S)
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not (number and math.isfinite(value) and value > 0):
+        where = mission.where(("foresight", "options", "timeout_s"))
+        raise ValueError(f"{where}: foresight.options.timeout_s: expected seconds > 0, got {value!r}")
+    return float(value)
 
 
 async def _fly_async(mission: Mission, opts: FlyOptions, url: str, sitl: Any, run: Any, progress: Progress) -> tuple[dict[str, Any], int]:
@@ -194,7 +211,8 @@ async def _fly_async(mission: Mission, opts: FlyOptions, url: str, sitl: Any, ru
     from mission_skills.skill import SkillContext
     from mission_skills.wiring import FlightEnv, build_camera, build_foresight, mount_of
 
-    flightlog = run.open_log()
+    clock: list[Any] = [None]  # the log runs on the autopilot's (sim) time once connected
+    flightlog = run.open_log(clock=lambda: clock[0]() if clock[0] else 0.0)
     session = None
     ap = open_autopilot(opts.autopilot or mission.vehicle.autopilot, url)
     camera = foresight = None
@@ -210,6 +228,7 @@ async def _fly_async(mission: Mission, opts: FlyOptions, url: str, sitl: Any, ru
         await camera.start()
         foresight = build_foresight(mission, env, opts.foresight)
         rt = FlightRuntime(ap, camera, mission.limits, flightlog, RuntimeConfig())
+        clock[0] = rt.now
         T_body_cam = mount_of(mission.camera).T_body_cam
 
         def on_progress(**kw: Any) -> None:
@@ -220,7 +239,12 @@ async def _fly_async(mission: Mission, opts: FlyOptions, url: str, sitl: Any, ru
             progress(**kw)
 
         ctx = SkillContext(rt=rt, camera=camera, foresight=foresight, flightlog=flightlog, run=run,
-                           T_body_cam=T_body_cam, seed=opts.seed, progress=on_progress)
+                           T_body_cam=T_body_cam, seed=opts.seed, progress=on_progress,
+                           foresight_timeout_s=foresight_timeout_s(mission))
+        # A full collection over torch/diffusers' objects can hold the GIL for 0.3-0.7 s:
+        # freeze what start-up allocated so the setpoint stream is never starved.
+        gc.collect()
+        gc.freeze()
         loop = asyncio.get_running_loop()
         loop.add_signal_handler(signal.SIGINT, rt.abort, "SIGINT: hold, then land")
         try:

@@ -1,8 +1,10 @@
 """Subgoal generators behind the Foresight protocol, chosen by name from ``FORESIGHTS``.
 
-Registered: ``final-image`` (one fixed goal image; the RTVS baseline) and ``oracle``
-(PRIVILEGED simulator foresight over Zenoh, imported only when one is built, so this
-package stays free of Zenoh and the simulator).
+Registered: ``final-image`` (one fixed goal image; the RTVS baseline), ``ip2p`` (the
+learned InstructPix2Pix model from a local folder; torch loads on first use), ``oracle``
+(PRIVILEGED simulator foresight over Zenoh) and ``remote`` (a foresight service over
+Zenoh); the last two are imported only when one is built, so this package stays free of
+Zenoh and the simulator.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from i2s_flight.foresight import final_image  # noqa: F401  (registers final-image)
+from i2s_flight.foresight import ip2p  # noqa: F401  (registers "ip2p"; imports no torch)
 from i2s_flight.foresight.base import (
     FORESIGHTS,
     Foresight,
@@ -30,6 +33,15 @@ def _oracle(**options: Any) -> Foresight:
     from i2s_flight.foresight.oracle import OracleForesight
 
     return OracleForesight(**options)
+
+
+@FORESIGHTS.register("remote")
+def _remote(**options: Any) -> Foresight:
+    """``i2s_flight.foresight.remote.RemoteForesight(**options)``: subgoals from a foresight
+    service (``i2s-flight foresight serve``) over Zenoh (imports Zenoh when built)."""
+    from i2s_flight.foresight.remote import RemoteForesight
+
+    return RemoteForesight(**options)
 
 
 def make_foresight(name: str, **options: Any) -> Foresight:
