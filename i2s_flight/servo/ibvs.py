@@ -20,6 +20,7 @@ import numpy as np
 from i2s_flight.flow.base import FlowEstimator
 from i2s_flight.servo.base import CONTROLLERS, ServoObservation, ServoOutput
 from i2s_flight.servo.depth import DepthProxy
+from i2s_flight.servo.dof import DofSpec
 from i2s_flight.servo.pipeline import (
     ServoPipeline,
     cap_translation,
@@ -27,7 +28,6 @@ from i2s_flight.servo.pipeline import (
     pinv_solve,
     solve_damped,
 )
-from i2s_flight.types import Twist
 
 
 class FlowIBVS:
@@ -44,6 +44,8 @@ class FlowIBVS:
         depth_kw: dict[str, object] | None = None,
         max_speed_m_s: float | None = None,
         pipeline: ServoPipeline | None = None,
+        dof: DofSpec | str = "camera6",
+        seed: int | None = None,
     ) -> None:
         if not (np.isfinite(gain) and gain > 0):
             raise ValueError(f"{type(self).__name__}.gain: expected finite and > 0, got {gain}")
@@ -58,29 +60,33 @@ class FlowIBVS:
             flow=flow, depth=depth, stride=stride, flow_kw=flow_kw, depth_kw=depth_kw
         )
         self.name = "ibvs" if mu is None else "lm"
-        self.seed: int | None = None
+        self.dof = dof if isinstance(dof, DofSpec) else DofSpec(dof)  # type: ignore[arg-type]
+        self.seed: int | None = seed
 
     def reset(self, seed: int | None = None) -> None:
         self.seed = seed  # deterministic: nothing random
 
     def solve(self, L: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """The 6-DoF camera twist for interaction matrix ``L`` (2N x 6) and error ``e`` (2N,)."""
+        """The commandable-DoF velocity for ``L`` (2N x n: already times the DoF Jacobian)
+        and error ``e`` (2N,)."""
         H, g = L.T @ L, L.T @ e
         if self.mu is None:
             return -self.gain * pinv_solve(H, g)  # = -gain pinv(L) e
         return -self.gain * solve_damped(H, g, self.mu)
 
-    def step(self, obs: ServoObservation) -> ServoOutput:
+    def step(self, obs: ServoObservation, *, R_level_body: np.ndarray | None = None) -> ServoOutput:
+        """One step; for a multirotor the law is solved in its 4 DoF through ``L @ J``."""
         terms = self.pipeline.run(obs)
         t = time.perf_counter()
-        v = cap_translation(self.solve(terms.L, terms.error), self.max_speed_m_s)
+        A = terms.L if self.dof.kind == "camera6" else terms.L @ self.dof.jacobian(R_level_body)
+        q = cap_translation(self.solve(A, terms.error), self.max_speed_m_s)
         timings = {**terms.timings_s, "optimisation": time.perf_counter() - t}
         info = {
             "flow_rms_px": float(np.sqrt(np.mean(np.sum(terms.f_star_px**2, axis=1)))),
             "n_features": float(terms.grid.n),
         }
         return finish_output(
-            Twist.from_vector(v, "camera"), terms.photometric_error, timings, terms.t_start_s, info
+            self.dof.to_twist(q), terms.photometric_error, timings, terms.t_start_s, info
         )
 
 

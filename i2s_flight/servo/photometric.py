@@ -21,8 +21,9 @@ from i2s_flight.flow.checks import check_rgb, to_gray
 from i2s_flight.servo.base import CONTROLLERS, ServoObservation, ServoOutput
 from i2s_flight.servo.common import cap_translation, check_observation, finish_output, solve_damped
 from i2s_flight.servo.depth import DEPTH_PROXIES, DepthProxy, depth_at_grid
+from i2s_flight.servo.dof import DofSpec
 from i2s_flight.servo.interaction import SampleGrid, interaction_matrix, make_grid
-from i2s_flight.types import Intrinsics, Twist
+from i2s_flight.types import Intrinsics
 
 # ViSP's 7-tap derivative filter (vpImageFilter::derivativeFilterX): d/du per pixel.
 _DERIV_TAPS = ((1, 2047.0), (2, 913.0), (3, 112.0))
@@ -85,6 +86,8 @@ class PhotometricVS:
         depth_kw: dict[str, object] | None = None,
         flow: str | FlowEstimator = "dis",
         max_speed_m_s: float | None = None,
+        dof: DofSpec | str = "camera6",
+        seed: int | None = None,
     ) -> None:
         if not (np.isfinite(gain) and gain > 0):
             raise ValueError(f"PhotometricVS.gain: expected finite and > 0, got {gain}")
@@ -112,7 +115,8 @@ class PhotometricVS:
         if self.depth.needs_flow:
             self.flow = FLOW_ESTIMATORS.create(flow) if isinstance(flow, str) else flow
         self._grids: dict[Intrinsics, SampleGrid] = {}
-        self.seed: int | None = None
+        self.dof = dof if isinstance(dof, DofSpec) else DofSpec(dof)  # type: ignore[arg-type]
+        self.seed: int | None = seed
 
     def reset(self, seed: int | None = None) -> None:
         self.seed = seed  # deterministic: nothing random
@@ -123,7 +127,7 @@ class PhotometricVS:
             g = cv2.GaussianBlur(g, (0, 0), self.blur_sigma)
         return g
 
-    def step(self, obs: ServoObservation) -> ServoOutput:
+    def step(self, obs: ServoObservation, *, R_level_body: np.ndarray | None = None) -> ServoOutput:
         t0 = time.perf_counter()
         check_observation(obs)
         K = obs.current.intrinsics
@@ -144,6 +148,8 @@ class PhotometricVS:
         t_inter = time.perf_counter() - t
         # 3. Levenberg-Marquardt step
         t = time.perf_counter()
+        if self.dof.kind != "camera6":
+            L = L @ self.dof.jacobian(R_level_body)  # solve in the commandable DoF
         H = L.T @ L
         v = -self.gain * solve_damped(H, L.T @ e, self.mu)
         v = cap_translation(v, self.max_speed_m_s)
@@ -151,7 +157,7 @@ class PhotometricVS:
         timings = {"flow": 0.0, "depth": t_depth, "interaction": t_inter, "optimisation": t_opt}
         pe = photometric_error(obs.current.rgb, obs.goal_rgb)
         info = {"feature_error_sq": float(np.einsum("i,i->", e, e)), "n_features": float(grid.n)}
-        return finish_output(Twist.from_vector(v, "camera"), pe, timings, t0, info)
+        return finish_output(self.dof.to_twist(v), pe, timings, t0, info)
 
 
 CONTROLLERS.register("photometric")(PhotometricVS)

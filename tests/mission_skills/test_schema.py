@@ -305,7 +305,7 @@ def test_goto_frames_and_vehicle_connection(tmp_path: Path) -> None:
         "name: v\nvehicle: {connection: '14540'}\nsteps: [{skill: takeoff}, {skill: land}]\n",
     )
     (msg,) = errors_of(p)
-    assert msg.startswith(f"{p}:2: vehicle.connection: expected scheme://address")
+    assert msg.startswith(f"{p}:2: vehicle.connection: expected 'sitl' or scheme://address")
     assert "got '14540'" in msg
 
 
