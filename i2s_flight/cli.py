@@ -47,6 +47,7 @@ def sitl(
     camera_pitch_deg: Annotated[float, typer.Option(help="Camera mount pitch up from level, degrees.")] = 0.0,
     gui: Annotated[bool, typer.Option(help="Open the PyBullet GUI (needs a display).")] = False,
     record: Annotated[Path | None, typer.Option(help="Write the judge's JSON record here.")] = None,
+    parent_pid: Annotated[int | None, typer.Option(help="Stop when this process is gone (embedded use).")] = None,
 ) -> None:
     """Run the PyBullet SITL shim: a PX4 (or ArduPilot) vehicle on MAVLink/UDP."""
     from sitl.runner import run_sitl
@@ -63,6 +64,7 @@ def sitl(
             camera=None if no_camera else _camera_args(camera_size, camera_rate, camera_pitch_deg),
             gui=gui,
             record=record,
+            parent_pid=parent_pid,
         )
     )
 
@@ -95,6 +97,113 @@ def mission(
             )
         )
     )
+
+
+dataset_app = typer.Typer(help="Render foresight datasets and check dataset folders.", no_args_is_help=True)
+app.add_typer(dataset_app, name="dataset")
+
+
+@dataset_app.command("door")
+def dataset_door(
+    out: Annotated[Path, typer.Option(help="Dataset folder (new, or one to resume).")],
+    episodes: Annotated[int, typer.Option(help="Sequences to render.")] = 720,
+    frames: Annotated[int, typer.Option(help="Frames per sequence (paper ablation: 2, 4, 9).")] = 9,
+    size: Annotated[int, typer.Option(help="Image width = height, px.")] = 256,
+    seed: Annotated[int | None, typer.Option(help="World seed of episode 0 (default 0; eval: 1000000).")] = None,
+    split: Annotated[str, typer.Option(help="train (seeds < 1000000) or eval (seeds >= 1000000).")] = "train",
+    jobs: Annotated[int, typer.Option(help="Worker processes.")] = 1,
+) -> None:
+    """Render door-crossing sequences (docs/datasets.md); rerun to resume."""
+    from i2s_flight.datasets import DatasetError
+    from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset
+
+    try:
+        config = DoorDatasetConfig(episodes=episodes, frames=frames, size=size, seed=seed, split=split)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    if jobs < 1:
+        raise typer.BadParameter(f"--jobs: need >= 1, got {jobs}")
+    try:
+        report = generate_door_dataset(out, config, jobs=jobs)
+    except DatasetError as e:
+        typer.echo(str(e), err=True)
+        raise typer.Exit(2) from None
+    typer.echo(
+        f"{out}: {len(report.generated)} episodes rendered, {len(report.skipped)} already there, "
+        f"{report.seconds:.1f} s; complete: {report.complete}"
+    )
+
+
+@dataset_app.command("check")
+def dataset_check(
+    path: Annotated[Path, typer.Argument(help="Dataset folder.")],
+    checksums: Annotated[bool, typer.Option(help="Also verify every file's SHA-256.")] = False,
+) -> None:
+    """Validate a dataset folder; lists every problem with its file."""
+    from i2s_flight.datasets import DatasetError, validate
+
+    try:
+        m = validate(path, checksums=checksums)
+    except DatasetError as e:
+        typer.echo(str(e), err=True)
+        raise typer.Exit(1) from None
+    typer.echo(f"{path}: {m.kind}, {m.episodes} episodes x {m.frames_per_episode} frames, {m.split}: ok")
+
+
+foresight_app = typer.Typer(help="Foresight (subgoal) models: serve one over Zenoh.", no_args_is_help=True)
+app.add_typer(foresight_app, name="foresight")
+
+
+@foresight_app.command("serve")
+def foresight_serve(
+    model: Annotated[Path | None, typer.Option(help="Model folder (the backend's model_dir), e.g. for ip2p.")] = None,
+    backend: Annotated[str, typer.Option(help="Foresight backend by name: ip2p, final-image, ...")] = "ip2p",
+    option: Annotated[list[str] | None, typer.Option("--option", "-o", help="Backend option k=v (YAML value), repeatable: -o steps=20 -o image=goal.png.")] = None,
+    listen: Annotated[list[str] | None, typer.Option(help="Zenoh endpoint to listen on, repeatable (default tcp/127.0.0.1:7450 unless --connect).")] = None,
+    connect: Annotated[list[str] | None, typer.Option(help="Zenoh endpoint (router or peer) to connect to, repeatable.")] = None,
+    key: Annotated[str, typer.Option(help="The queryable's key; one per served model.")] = "i2s/foresight/imagine",
+    tls_config: Annotated[Path | None, typer.Option(help="YAML/JSON of Zenoh TLS settings (root_ca_certificate, listen_certificate, ...).")] = None,
+    mode: Annotated[str, typer.Option(help="Zenoh mode: peer, client or router.")] = "peer",
+    queue_size: Annotated[int, typer.Option(help="Requests that may wait behind the one being served; more get 'busy'.")] = 1,
+) -> None:
+    """Serve a foresight backend on a Zenoh queryable until Ctrl-C or SIGTERM; prints a
+    READY line once serving. Vehicles use it with `foresight: {backend: remote}`."""
+    import yaml
+
+    from i2s_flight.foresight import FORESIGHTS, ForesightError, make_foresight
+    from i2s_flight.foresight.remote import DEFAULT_FORESIGHT_ENDPOINT, zenoh_settings
+    from i2s_flight.foresight.service import check_key, serve
+
+    options: dict[str, object] = {}
+    for item in option or []:
+        name, sep, text = item.partition("=")
+        if not sep or not name.strip():
+            raise typer.BadParameter(f"--option: expected k=v, got {item!r}")
+        try:
+            options[name.strip()] = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise typer.BadParameter(f"--option {name}: cannot read {text!r}: {e}") from None
+    if model is not None:
+        options["model_dir"] = str(model)
+    if backend not in FORESIGHTS:  # backends in their own module register on import
+        import contextlib
+        import importlib
+
+        with contextlib.suppress(ImportError):
+            importlib.import_module(f"i2s_flight.foresight.{backend.replace('-', '_')}")
+    try:
+        check_key(key)
+        settings = zenoh_settings(
+            listen=listen or ([] if connect else [DEFAULT_FORESIGHT_ENDPOINT]),
+            connect=connect or [],
+            mode=mode,
+            tls=tls_config,
+        )
+        fs = make_foresight(backend, **options)
+    except (KeyError, ValueError, TypeError, ForesightError) as e:
+        typer.echo(f"foresight serve: {e}", err=True)
+        raise typer.Exit(2) from None
+    raise typer.Exit(serve(settings, fs, key=key, queue_size=queue_size))
 
 
 def _camera_args(size: str, rate_hz: float, pitch_up_deg: float) -> dict[str, float]:

@@ -52,6 +52,7 @@ class RuntimeConfig:
     command_max_age_s: float = 0.5  # a command not refreshed for this long is replaced by hold
     telemetry_max_age_s: float = 1.0  # older telemetry: the governor holds ("stale")
     watchdog_period_s: float = 0.05
+    telemetry_log_period_s: float = 0.2  # telemetry lines in the flight log (wall)
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.setpoint_rate_hz <= 50.0:
@@ -119,6 +120,7 @@ class FlightRuntime:
         self._frame: Frame | None = None
         self._frame_cond = asyncio.Condition()
         self._consumers = 0
+        self._stopping = False  # run() is ending: the camera pump returns
 
     # --- time -------------------------------------------------------------------------
     def now(self) -> float:
@@ -191,7 +193,7 @@ class FlightRuntime:
 
     async def _camera_pump(self) -> None:
         assert self.camera is not None
-        while True:
+        while not self._stopping:  # a flag too: some awaits swallow a cancel on Python < 3.12
             try:
                 async for frame in self.camera.frames(timeout_s=1.0):
                     async with self._frame_cond:
@@ -199,11 +201,18 @@ class FlightRuntime:
                         self._frame_cond.notify_all()
                     if self._consumers == 0:
                         self.camera.done(frame)
+                    if self._stopping:
+                        return
             except CameraTimeout:
                 continue  # the watchdog reports staleness; keep listening
             except CameraError as e:
                 self.fault("camera_error", str(e))
                 await asyncio.sleep(0.2)
+                continue
+            # frames() ended: the camera was closed or a finite source ran out. Looping on
+            # would spin without ever yielding to the loop; the watchdog reports the staleness.
+            self._event("camera ended: no more frames")
+            return
 
     # --- faults and aborts ------------------------------------------------------------
     def check(self) -> None:
@@ -225,6 +234,8 @@ class FlightRuntime:
         """Run ``coro`` until it finishes or an abort arrives (then it is cancelled)."""
         self.check()
         task = asyncio.ensure_future(coro)
+        # Whatever way this ends (abort, outer cancel), the skill's exception is retrieved.
+        task.add_done_callback(_retrieve)
         waiter = asyncio.ensure_future(self._abort.wait())
         try:
             done, _ = await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
@@ -283,7 +294,11 @@ class FlightRuntime:
     async def _send_one(self, dt_s: float) -> None:
         fresh = self._cmd is not None and self._wall() - self._cmd_wall <= self.config.command_max_age_s
         requested = self._cmd if fresh and self._cmd is not None else BodyVelocityCommand.hold(self.now(), "no_fresh_command")
-        if self.camera_fault and requested.source not in ("hold", "abort", "land", "skill_hold"):
+        # The stream checks the camera's age itself: the hold must not wait for the watchdog.
+        stale = self.camera_fault or (
+            self.camera is not None and self.camera.age_s() > self.config.camera_stale_s
+        )
+        if stale and requested.source not in ("hold", "abort", "land", "skill_hold"):
             requested = BodyVelocityCommand.hold(self.now(), "camera_stale")
         result = govern(requested, self._last_sent, dt_s, self.snapshot(), self.limits)
         await self.autopilot.send_velocity_body(result.command)
@@ -299,8 +314,14 @@ class FlightRuntime:
 
     async def _watchdog(self) -> None:
         cfg = self.config
+        next_telemetry = self._wall()
         while True:
             await asyncio.sleep(cfg.watchdog_period_s)
+            if self.log is not None and self._wall() >= next_telemetry:
+                next_telemetry = self._wall() + cfg.telemetry_log_period_s
+                snap = self.snapshot()
+                if snap is not None:
+                    self.log.telemetry(snap)
             hb = self.autopilot.telemetry().heartbeat_age_s
             if hb > cfg.heartbeat_lost_s and not self.link_lost:
                 self.link_lost = True
@@ -330,6 +351,7 @@ class FlightRuntime:
             try:
                 result.append(await main(self))
             finally:
+                self._stopping = True
                 stream.cancel()
                 dog.cancel()
                 if pump is not None:
@@ -372,3 +394,8 @@ class _Consumer:
 
     def __exit__(self, *exc: object) -> None:
         self.rt._consumers -= 1
+
+
+def _retrieve(task: asyncio.Future[Any]) -> None:
+    if not task.cancelled() and task.exception() is not None:
+        log.debug("skill ended with %r", task.exception())

@@ -26,6 +26,9 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 PX4_API_REMOTE, PX4_API_LOCAL, PX4_GCS_REMOTE, PX4_GCS_LOCAL = 14540, 14580, 14550, 18570
+#: ``I2S_SITL_INSTANCES=150-159`` keeps the embedded SITL to those instances (a test suite
+#: that owns a port range); by default any free one in 1..99.
+INSTANCES_ENV = "I2S_SITL_INSTANCES"
 
 
 def _udp_free(port: int) -> bool:
@@ -44,6 +47,21 @@ def free_instance(start: int = 1, stop: int = 100) -> int:
         if all(_udp_free(p + i) for p in (PX4_API_REMOTE, PX4_API_LOCAL, PX4_GCS_REMOTE, PX4_GCS_LOCAL)):
             return i
     raise RuntimeError(f"no free PX4 SITL instance in {start}..{stop - 1}: UDP ports 14540+i etc. all taken")
+
+
+def _instance_range() -> tuple[int, int]:
+    """(start, stop) from ``$I2S_SITL_INSTANCES`` ("150-159"), else (1, 100)."""
+    text = os.environ.get(INSTANCES_ENV, "").strip()
+    if not text:
+        return 1, 100
+    first, _, last = text.partition("-")
+    try:
+        start, stop = int(first), int(last or first) + 1
+    except ValueError:
+        raise ValueError(f"${INSTANCES_ENV}: expected FIRST-LAST, e.g. 150-159; got {text!r}") from None
+    if not 0 <= start < stop <= 200:
+        raise ValueError(f"${INSTANCES_ENV}: expected 0 <= FIRST <= LAST < 200; got {text!r}")
+    return start, stop
 
 
 def free_tcp_port() -> int:
@@ -69,7 +87,7 @@ class EmbeddedSitl:
     def __init__(self, options: SitlOptions, record_path: Path) -> None:
         self.options = options
         self.record_path = record_path
-        self.instance = free_instance()
+        self.instance = free_instance(*_instance_range())
         self.zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         self._proc: subprocess.Popen[str] | None = None
         self._tail: deque[str] = deque(maxlen=40)
@@ -86,6 +104,7 @@ class EmbeddedSitl:
             "--instance", str(self.instance), "--zenoh", self.zenoh_endpoint,
             "--camera-size", f"{o.width}x{o.height}", "--camera-rate", str(o.rate_hz),
             "--camera-pitch-deg", str(o.pitch_up_deg), "--record", str(self.record_path),
+            "--parent-pid", str(os.getpid()),
         ]
         cmd += ["--lockstep"] if o.lockstep else ["--speed", str(o.speed)]
         log.info("embedded SITL: %s", " ".join(cmd))

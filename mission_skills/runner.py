@@ -23,7 +23,7 @@ from mission_skills.skill import SKILLS, SkillContext, SkillResult
 log = logging.getLogger(__name__)
 
 #: Errors a skill may end in; anything else is a bug and propagates (after the safe end).
-SKILL_ERRORS = (FlightFault, AutopilotError, CameraError, ForesightError, TimeoutError)
+SKILL_ERRORS = (FlightFault, AutopilotError, CameraError, ForesightError, TimeoutError, ValueError)
 HOLD_BEFORE_LAND_S = 1.0
 
 

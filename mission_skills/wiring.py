@@ -123,6 +123,25 @@ def _final_image(options: dict[str, Any], env: FlightEnv) -> Foresight:
     return _SimFinalImage(_oracle({}, env))  # type: ignore[return-value]
 
 
+@FORESIGHT_BUILDERS.register("remote")
+def _remote(options: dict[str, Any], env: FlightEnv) -> Foresight:
+    """A foresight service over Zenoh (``i2s-flight foresight serve``). ``endpoint`` (or
+    ``connect``/``listen`` lists, with ``mode`` and ``tls``) gives the backend its own session;
+    without them it shares the mission's. ``request_timeout_s``: its deadline per subgoal
+    (``timeout_s`` is the skill's, read by the skill); the rest go to ``RemoteForesight``."""
+    from i2s_flight.foresight.remote import zenoh_settings
+
+    opts = dict(options)
+    if "request_timeout_s" in opts:
+        opts["timeout_s"] = opts.pop("request_timeout_s")
+    link = {k: opts.pop(k) for k in ("endpoint", "connect", "listen", "mode", "tls") if k in opts}
+    if link:
+        opts["settings"] = zenoh_settings(**link)
+    else:
+        opts["session"] = env.session
+    return FORESIGHTS.create("remote", **opts)
+
+
 def build_foresight(mission: Mission, env: FlightEnv, override: str | None = None) -> Foresight | None:
     if mission.foresight is None and override is None:
         return None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
 import time
@@ -25,6 +26,7 @@ def run_sitl(
     camera: dict[str, float] | None,
     gui: bool,
     record: Path | None,
+    parent_pid: int | None = None,
 ) -> int:
     from i2s_flight.frames import CameraMount
     from sitl.camera import CameraSpec
@@ -73,6 +75,9 @@ def run_sitl(
     try:
         last = time.monotonic()
         while not stop.wait(0.2):
+            if parent_pid is not None and not _alive(parent_pid):
+                console.print(f"sitl: parent process {parent_pid} is gone; stopping")
+                break
             if sim.error is not None:
                 console.print(f"[red]sitl: simulator loop died: {sim.error!r}[/red]")
                 return 1
@@ -92,3 +97,13 @@ def run_sitl(
         signal.signal(signal.SIGINT, previous)
     console.print("sitl: stopped cleanly")
     return 0
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

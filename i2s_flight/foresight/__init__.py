@@ -11,8 +11,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from i2s_flight.foresight import final_image  # noqa: F401  (registers final-image)
-from i2s_flight.foresight import ip2p  # noqa: F401  (registers "ip2p"; imports no torch)
+from i2s_flight.foresight import (
+    final_image,  # noqa: F401  (registers final-image)
+    ip2p,  # noqa: F401  (registers "ip2p"; imports no torch)
+)
 from i2s_flight.foresight.base import (
     FORESIGHTS,
     Foresight,
