@@ -206,6 +206,62 @@ def foresight_serve(
     raise typer.Exit(serve(settings, fs, key=key, queue_size=queue_size))
 
 
+@app.command("train-foresight")
+def train_foresight(
+    data: Annotated[Path, typer.Option(help="Dataset folder (docs/datasets.md), e.g. from `i2s-flight dataset door`.")],
+    out: Annotated[Path, typer.Option(help="Run folder: model/, checkpoints/, validation/, loss.jsonl.")],
+    init: Annotated[Path | None, typer.Option(help="Model folder to fine-tune (else a random model of --config).")] = None,
+    config: Annotated[str | None, typer.Option(help="Architecture when training from scratch: tiny or small (default small).")] = None,
+    steps: Annotated[int, typer.Option(help="UNet optimiser steps (paper: 30000).")] = 30_000,
+    lr: Annotated[float, typer.Option(help="Learning rate (paper: 5e-5).")] = 5e-5,
+    warmup_steps: Annotated[int, typer.Option(help="Linear warm-up steps (paper: 500).")] = 500,
+    lr_schedule: Annotated[str, typer.Option(help="After warm-up: constant or cosine.")] = "constant",
+    batch_size: Annotated[int, typer.Option(help="Pairs per micro-batch (paper: 4).")] = 4,
+    grad_accum: Annotated[int, typer.Option(help="Micro-batches per optimiser step (paper: 4).")] = 4,
+    size: Annotated[int, typer.Option(help="Training image width = height, px (paper: 256).")] = 256,
+    conditioning_dropout: Annotated[float, typer.Option(help="q: 2q of the pairs lose the prompt, q the images (paper: 0.05).")] = 0.05,
+    vae_steps: Annotated[int | None, typer.Option(help="Autoencoder steps first (default 2000 from scratch, 0 with --init).")] = None,
+    aux_view: Annotated[list[str] | None, typer.Option(help="Auxiliary view of the dataset to condition on, repeatable (default: all).")] = None,
+    mixed_precision: Annotated[str, typer.Option(help="auto, no, fp16 or bf16 (CUDA only).")] = "auto",
+    device: Annotated[str, typer.Option(help="auto, cpu, cuda, cuda:1, ...")] = "auto",
+    seed: Annotated[int, typer.Option(help="Seeds the model, the data order and every draw.")] = 0,
+    checkpoint_every: Annotated[int, typer.Option(help="Checkpoint every N steps (0: only at the end).")] = 1000,
+    validate_every: Annotated[int, typer.Option(help="Validation subgoal grid every N steps (0: never).")] = 1000,
+    max_minutes: Annotated[float | None, typer.Option(help="Stop after this many minutes (checkpoint and model saved).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Go on from the latest checkpoint in --out.")] = False,
+    no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bar.")] = False,
+) -> None:
+    """Train an InstructPix2Pix foresight (docs/foresight.md); the final model is OUT/model."""
+    if init is not None and config is not None:
+        raise typer.BadParameter("--init and --config exclude each other (--init's model has its own)")
+    from i2s_flight.datasets import DatasetError
+    from i2s_flight.foresight.models import ModelFolderError
+    from i2s_flight.foresight.train import TrainConfig, TrainError
+    from i2s_flight.foresight.train import train_foresight as run_training
+
+    try:
+        cfg = TrainConfig(
+            data=data, out=out, init=init, config=config or "small", steps=steps, lr=lr,
+            warmup_steps=warmup_steps, lr_schedule=lr_schedule, batch_size=batch_size,
+            grad_accum=grad_accum, image_size=size, conditioning_dropout=conditioning_dropout,
+            vae_steps=vae_steps, aux_views=tuple(aux_view) if aux_view else None,
+            mixed_precision=mixed_precision, device=device, seed=seed,
+            checkpoint_every=checkpoint_every, validate_every=validate_every,
+            max_minutes=max_minutes, resume=resume, progress=not no_progress,
+        )  # fmt: skip
+        report = run_training(cfg)
+    except (TrainError, DatasetError, ModelFolderError) as e:
+        typer.echo(f"train-foresight: {e}", err=True)
+        raise typer.Exit(2) from None
+    losses = report.losses()
+    last = f", last loss {losses[-1]:.4f}" if losses else ""
+    typer.echo(
+        f"{out}: {report.step} steps ({report.vae_step} VAE steps), {report.stopped}, "
+        f"{report.seconds:.0f} s on {report.device} ({report.precision}){last}; "
+        f"model: {report.model_dir}"
+    )
+
+
 def _camera_args(size: str, rate_hz: float, pitch_up_deg: float) -> dict[str, float]:
     try:
         w, h = (int(x) for x in size.lower().split("x"))

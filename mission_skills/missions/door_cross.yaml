@@ -27,7 +27,7 @@ vehicle:
 # the path through the door: SITL only, it needs no model. On a real drone use the
 # fine-tuned InstructPix2Pix model, e.g.
 #   backend: ip2p
-#   options: {checkpoint: /path/to/door_cross_ip2p, steps: 100, image_guidance: 1.5, text_guidance: 7.5}
+#   options: {model_dir: /path/to/door_cross_ip2p, steps: 100, image_guidance: 1.5, text_guidance: 7.5}
 # or a model served on another machine (backend: remote).
 foresight:
   backend: oracle
