@@ -70,6 +70,10 @@ def free_tcp_port() -> int:
         return int(s.getsockname()[1])
 
 
+class SitlPortTaken(RuntimeError):
+    """The embedded SITL could not bind its ports (another process took them first)."""
+
+
 @dataclass
 class SitlOptions:
     world: str = "door"
@@ -96,7 +100,19 @@ class EmbeddedSitl:
     def url(self) -> str:
         return f"udpin://0.0.0.0:{PX4_API_REMOTE + self.instance}"
 
-    def start(self, timeout_s: float = 60.0) -> None:
+    def start(self, timeout_s: float = 60.0, attempts: int = 3) -> None:
+        """Start it; if another process took the chosen ports meanwhile, pick new ones."""
+        for attempt in range(attempts):
+            try:
+                self._start_once(timeout_s)
+                return
+            except SitlPortTaken:
+                if attempt == attempts - 1:
+                    raise
+                self.instance = free_instance()
+                self.zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+
+    def _start_once(self, timeout_s: float) -> None:
         o = self.options
         cmd = [
             sys.executable, "-m", "sitl",
@@ -128,6 +144,8 @@ class EmbeddedSitl:
             if self._proc.poll() is not None or time.monotonic() > deadline:
                 tail = "\n".join(self._tail)
                 self.stop()
+                if "Address already in use" in tail or "cannot bind" in tail:
+                    raise SitlPortTaken(tail)
                 raise RuntimeError(f"embedded SITL did not start (exit {self._proc.returncode}):\n{tail}")
 
     def alive(self) -> bool:

@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_LINK_LOST = 0, 1, 2, 3
 SITL_CONNECTION = "sitl"
+LOCKSTEP_CAMERA_STALE_S = 1.0
 
 
 @dataclass
@@ -227,7 +228,10 @@ async def _fly_async(mission: Mission, opts: FlyOptions, url: str, sitl: Any, ru
         camera = build_camera(mission, env)
         await camera.start()
         foresight = build_foresight(mission, env, opts.foresight)
-        rt = FlightRuntime(ap, camera, mission.limits, flightlog, RuntimeConfig())
+        # In lockstep the simulator pauses for the app, so frames arrive as fast as both
+        # sides manage together: the wall-clock staleness limit is relaxed there only.
+        runtime_cfg = RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S) if env.lockstep else RuntimeConfig()
+        rt = FlightRuntime(ap, camera, mission.limits, flightlog, runtime_cfg)
         clock[0] = rt.now
         T_body_cam = mount_of(mission.camera).T_body_cam
 

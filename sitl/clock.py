@@ -65,14 +65,23 @@ class LockstepGate:
         """A controller acknowledged recently: lockstep applies."""
         return time.monotonic() - self._last_ack_wall < self.attach_window_s
 
-    def wait(self, frame_index: int) -> bool:
-        """Block until ``frame_index`` is acknowledged; False on timeout."""
+    def wait(self, frame_index: int, idle: Callable[[], None] | None = None, idle_period_s: float = 0.05) -> bool:
+        """Block until ``frame_index`` is acknowledged; False on timeout.
+
+        ``idle`` runs every ``idle_period_s`` while waiting: the simulator keeps its
+        wall-clock duties (HEARTBEAT, answering commands) while sim time stands still.
+        """
         deadline = time.monotonic() + self.timeout_s
-        with self._cond:
-            while self._acked < frame_index:
+        while True:
+            with self._cond:
+                if self._acked >= frame_index:
+                    return True
                 left = deadline - time.monotonic()
                 if left <= 0:
                     self.timeouts += 1
                     return False
-                self._cond.wait(left)
-        return True
+                self._cond.wait(min(left, idle_period_s))
+                if self._acked >= frame_index:
+                    return True
+            if idle is not None:
+                idle()

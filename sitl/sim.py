@@ -198,7 +198,10 @@ class Simulator:
             self._cam_pub.publish(frame)
             self._state_pub.put(json.dumps(_state_json(st)).encode())
             if self.config.lockstep and self.gate.attached:
-                self.gate.wait(self.frame_index)
+                self.gate.wait(
+                    self.frame_index,
+                    idle=lambda: self.endpoint.service(self.t_s, time.monotonic(), self.vehicle.state),
+                )
                 self.pacer.rebase(self.t_s)
         self.last_frame = frame
         return frame
