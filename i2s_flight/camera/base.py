@@ -273,11 +273,15 @@ class BufferedCamera:
             event = self._event
             assert event is not None
             if left > 0:
+                # Not asyncio.wait_for: before Python 3.12 it swallows a cancellation that
+                # comes as the event fires, and a cancelled consumer would run on for ever.
+                waiter = asyncio.ensure_future(event.wait())
                 try:
-                    await asyncio.wait_for(event.wait(), left)
+                    done, _ = await asyncio.wait({waiter}, timeout=left)
+                finally:
+                    waiter.cancel()
+                if done:
                     continue
-                except asyncio.TimeoutError:
-                    pass
             age = self.age_s()
             newest = (
                 "no frame has arrived yet"
