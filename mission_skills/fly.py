@@ -91,16 +91,18 @@ def fly(opts: FlyOptions) -> int:
     try:
         mission = load_mission(opts.path)
     except MissionError as e:
-        console.print(f"[red]invalid mission[/red]\n{e}")
+        console.print("[red]invalid mission[/red]")
+        console.print(str(e), markup=False, soft_wrap=True)
         return EXIT_INVALID
     except OSError as e:
-        console.print(f"[red]cannot read mission {opts.path}: {e}[/red]")
+        console.print(f"cannot read mission {opts.path}: {e}", style="red", markup=False, soft_wrap=True)
         return EXIT_INVALID
     connection = opts.connect or mission.vehicle.connection or SITL_CONNECTION
     try:
         _check_names(mission, opts)
     except (KeyError, ValueError) as e:
-        console.print(f"[red]invalid mission or option: {e}[/red]")
+        msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+        console.print(f"invalid mission or option: {msg}", style="red", markup=False, soft_wrap=True)
         return EXIT_INVALID
 
     from i2s_flight.flightlog import RunFolder, plot_run

@@ -1,0 +1,125 @@
+"""The product's main job, end to end: ``i2s-flight mission door_cross.yaml`` in the embedded
+SITL (its own process, lockstep), through real MAVLink and real Zenoh.
+
+CI flies a 128x128-camera copy of the shipped mission (the shipped one uses the paper's
+256x256; ``-m slow`` flies that one too) so the whole set stays within a few minutes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+
+from mission_skills.fly import EXIT_OK, FlyOptions, fly
+from mission_skills.schema import MISSIONS_DIR
+
+SHIPPED = MISSIONS_DIR / "door_cross.yaml"
+SEEDS = (0, 1, 2, 3, 4)
+
+
+def _mission_copy(tmp: Path, size: int) -> Path:
+    data = yaml.safe_load(SHIPPED.read_text())
+    data["camera"]["width"] = data["camera"]["height"] = size
+    path = tmp / f"door_cross_{size}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _fly(mission: Path, out: Path, **kw: object) -> dict:
+    code = fly(FlyOptions(path=mission, out=out, live=False, plots=False, **kw))  # type: ignore[arg-type]
+    runs = sorted(out.iterdir())
+    summary = json.loads((runs[-1] / "summary.json").read_text())
+    assert summary["exit_code"] == code
+    return summary
+
+
+def _landed(summary: dict) -> bool:
+    steps = summary.get("report", {}).get("steps", [])
+    return (
+        bool(steps)
+        and steps[-1]["skill"] == "land"
+        and steps[-1]["ok"]
+        or "landed" in summary.get("report", {}).get("safe_end", "")
+    )
+
+
+@pytest.fixture(scope="module")
+def ci_mission(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _mission_copy(tmp_path_factory.mktemp("missions"), 128)
+
+
+@pytest.fixture(scope="module")
+def oracle_runs(ci_mission: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[int, dict]:
+    out = tmp_path_factory.mktemp("runs")
+    return {seed: _fly(ci_mission, out / f"seed{seed}", seed=seed) for seed in SEEDS}
+
+
+@pytest.mark.timeout(1200)  # the fixture flies all five seeds
+def test_oracle_crosses_the_door_in_at_least_four_of_five_seeds(
+    oracle_runs: dict[int, dict],
+) -> None:
+    rows = [
+        (s, r["outcome"], r["exit_code"], r.get("sitl", {}).get("t_s"))
+        for s, r in oracle_runs.items()
+    ]
+    print("\nseed outcome exit sim_time_s")
+    for row in rows:
+        print(*row)
+    crossed = sum(r["outcome"] == "crossed" for r in oracle_runs.values())
+    assert crossed >= 4, rows
+    for r in oracle_runs.values():
+        if r["outcome"] == "crossed":
+            assert r["exit_code"] == EXIT_OK
+            assert _landed(r)
+
+
+@pytest.mark.timeout(1200)
+def test_every_setpoint_of_a_flight_is_logged_with_the_governor(
+    oracle_runs: dict[int, dict],
+) -> None:
+    from i2s_flight.flightlog import read_log
+
+    summary = oracle_runs[SEEDS[0]]
+    records = read_log(Path(summary["run_dir"]) / "flight.jsonl", kinds=("setpoint",))
+    assert len(records) == summary["setpoints_sent"] > 100
+
+
+@pytest.mark.timeout(600)
+def test_mavsdk_backend_flies_the_mission(ci_mission: Path, tmp_path: Path) -> None:
+    r = _fly(ci_mission, tmp_path, seed=SEEDS[1], autopilot="mavsdk")
+    assert r["outcome"] == "crossed", r.get("failure") or r.get("report")
+    assert r["exit_code"] == EXIT_OK
+
+
+@pytest.mark.timeout(600)
+def test_ardupilot_dialect_flies_the_mission(ci_mission: Path, tmp_path: Path) -> None:
+    r = _fly(ci_mission, tmp_path, seed=SEEDS[2], sitl_autopilot="ardupilot")
+    assert r["outcome"] == "crossed", r.get("failure") or r.get("report")
+    assert r["exit_code"] == EXIT_OK
+
+
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize(
+    ("foresight", "controller"), [("final-image", "rtvs"), ("final-image", "cam-axis")]
+)
+def test_baselines_run_through_the_same_machinery(
+    ci_mission: Path, tmp_path: Path, foresight: str, controller: str
+) -> None:
+    """The paper's RTVS-with-the-true-final-image and Cam-Axis baselines: their success may
+    be low (reported, not asserted); they must fly the mission and end on the ground."""
+    r = _fly(ci_mission, tmp_path, seed=SEEDS[3], foresight=foresight, controller=controller)
+    print(f"\nbaseline {controller}+{foresight}: outcome={r['outcome']} exit={r['exit_code']}")
+    assert r["outcome"] in ("crossed", "collision", "running", "out_of_bounds")
+    assert r["exit_code"] in (0, 1)
+    if r["outcome"] != "collision":
+        assert _landed(r), r.get("report")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_shipped_256px_mission_crosses(tmp_path: Path) -> None:
+    r = _fly(SHIPPED, tmp_path, seed=7)
+    assert r["outcome"] == "crossed" and r["exit_code"] == EXIT_OK
