@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from i2s_flight.types import Intrinsics
+
 # ENU (the simulator's world) <-> NED (MAVLink local frame); a proper rotation.
 R_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 R_ENU_NED = R_NED_ENU.T
@@ -116,3 +118,128 @@ class CameraMount:
         p = np.radians(self.pitch_up_deg)
         R_tilt = np.array([[np.cos(p), 0.0, np.sin(p)], [0.0, 1.0, 0.0], [-np.sin(p), 0.0, np.cos(p)]])
         return make_transform(R_tilt @ R_FRD_CAM_LEVEL, np.array(self.offset_frd_m))
+
+
+# --- Twists across rigidly attached frames, the multirotor's 4 DoF, flow de-rotation ---------
+
+
+def velocity_twist_matrix(T_a_b: np.ndarray) -> np.ndarray:
+    """The 6x6 velocity twist transform ``V_a_b`` (ViSP's ``aVb``) of a rigid mount ``T_a_b``.
+
+    For frames a and b fixed to one rigid body, ``V_a_b @ (v_b, w_b)`` is the same motion
+    expressed at a's origin in a's axes: ``w_a = R_a_b w_b``,
+    ``v_a = R_a_b v_b + t_a_b x (R_a_b w_b)``, i.e. ``[[R, skew(t) R], [0, R]]``.
+    Twists are ordered (vx, vy, vz, wx, wy, wz).
+    """
+    T = np.asarray(T_a_b, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(
+            f"velocity_twist_matrix: T_a_b must be a finite 4x4 matrix, got shape {T.shape}"
+        )
+    R, t = T[:3, :3], T[:3, 3]
+    V = np.zeros((6, 6))
+    V[:3, :3] = R
+    V[:3, 3:] = skew(t) @ R
+    V[3:, 3:] = R
+    return V
+
+
+# Body DoF a multirotor takes as a command, as columns of the 6-DoF body twist:
+# (vx, vy, vz, yaw_rate) -> (vx, vy, vz, 0, 0, yaw_rate), FRD axes (yaw rate about z down).
+MULTIROTOR_DOF_SELECTION = np.array(
+    [
+        [1.0, 0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
+
+
+def multirotor_jacobian(
+    T_body_cam: np.ndarray, R_level_body: np.ndarray | None = None
+) -> np.ndarray:
+    """The 6x4 Jacobian ``J_cam_dof``: (vx, vy, vz, yaw_rate) -> camera twist (v_cam, w_cam).
+
+    The four commanded DoF are taken in the yaw-aligned level frame (what PX4's BODY_NED
+    velocity and yaw rate mean): ``R_level_body`` is the vehicle's current roll/pitch
+    (``euler_to_matrix(roll, pitch, 0)``); ``None`` means a level body, where the level frame
+    and body FRD coincide. ``J = V_cam_level @ S``, with ``S`` the DoF selection and
+    ``V_cam_level`` the twist transform of ``T_level_cam = R_level_body * T_body_cam``
+    (ViSP's ``cVe * eJe``). Roll and pitch rates are not commanded: their image motion is
+    left to :func:`derotate_flow`.
+    """
+    T_bc = np.asarray(T_body_cam, dtype=np.float64)
+    if T_bc.shape != (4, 4):
+        raise ValueError(f"multirotor_jacobian: T_body_cam must be 4x4, got shape {T_bc.shape}")
+    T_level_cam = T_bc
+    if R_level_body is not None:
+        R_lb = np.asarray(R_level_body, dtype=np.float64)
+        if R_lb.shape != (3, 3):
+            raise ValueError(
+                f"multirotor_jacobian: R_level_body must be 3x3, got shape {R_lb.shape}"
+            )
+        T_level_cam = make_transform(R_lb, np.zeros(3)) @ T_bc
+    V_cam_level = velocity_twist_matrix(invert_transform(T_level_cam))
+    return V_cam_level @ MULTIROTOR_DOF_SELECTION
+
+
+def rotation_homography(K: np.ndarray | Intrinsics, R_a_b: np.ndarray) -> np.ndarray:
+    """``H = K R_a_b K^-1``: where a pixel of camera b lands in camera a after a pure rotation."""
+    Km = K.K if isinstance(K, Intrinsics) else np.asarray(K, dtype=np.float64)
+    if Km.shape != (3, 3):
+        raise ValueError(f"rotation_homography: K must be Intrinsics or 3x3, got shape {Km.shape}")
+    return Km @ np.asarray(R_a_b, dtype=np.float64) @ np.linalg.inv(Km)
+
+
+def derotate_flow(
+    uv_px: np.ndarray, K: np.ndarray | Intrinsics, R_src_dst: np.ndarray
+) -> np.ndarray:
+    """Remove from a dense flow src -> dst the image motion of the camera rotation between them.
+
+    ``uv_px[y, x]`` (HxWx2, pixels) is where pixel (x, y) of the src image went in the dst
+    image; ``R_src_dst`` rotates vectors from the dst camera frame into the src camera frame
+    (e.g. ``R_prev_cur`` from the autopilot attitude, with src = prev, dst = cur). Each matched
+    dst pixel is mapped back by the exact rotation homography ``K R_src_dst K^-1``, so what is
+    left is the flow a camera that kept the src orientation would have seen: translation only.
+    """
+    uv = np.asarray(uv_px)
+    if uv.ndim != 3 or uv.shape[2] != 2:
+        raise ValueError(f"derotate_flow: uv_px must be HxWx2, got shape {uv.shape}")
+    R = np.asarray(R_src_dst, dtype=np.float64)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        raise ValueError(
+            f"derotate_flow: R_src_dst must be a finite 3x3 matrix, got shape {R.shape}"
+        )
+    h, w = uv.shape[:2]
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    out = derotate_flow_at(xs, ys, uv, K, R)
+    return out.astype(uv.dtype) if np.issubdtype(uv.dtype, np.floating) else out
+
+
+def derotate_flow_at(
+    u_px: np.ndarray,
+    v_px: np.ndarray,
+    uv_px: np.ndarray,
+    K: np.ndarray | Intrinsics,
+    R_src_dst: np.ndarray,
+) -> np.ndarray:
+    """:func:`derotate_flow` for sampled pixels: ``uv_px[..., :]`` is the flow at (u_px, v_px)."""
+    u = np.asarray(u_px, dtype=np.float64)
+    v = np.asarray(v_px, dtype=np.float64)
+    uv = np.asarray(uv_px, dtype=np.float64)
+    if uv.shape != u.shape + (2,) or u.shape != v.shape:
+        raise ValueError(
+            f"derotate_flow_at: expected u_px, v_px of one shape S and uv_px of S + (2,), got "
+            f"{u.shape}, {v.shape}, {uv.shape}"
+        )
+    H = rotation_homography(K, R_src_dst)
+    qx = u + uv[..., 0]
+    qy = v + uv[..., 1]
+    den = H[2, 0] * qx + H[2, 1] * qy + H[2, 2]
+    out = np.empty(uv.shape, dtype=np.float64)
+    out[..., 0] = (H[0, 0] * qx + H[0, 1] * qy + H[0, 2]) / den - u
+    out[..., 1] = (H[1, 0] * qx + H[1, 1] * qy + H[1, 2]) / den - v
+    return out
