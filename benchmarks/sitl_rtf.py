@@ -28,7 +28,14 @@ def measure(sim_seconds: float, width: int, camera: bool, port: int) -> dict[str
     endpoint = f"tcp/127.0.0.1:{port}"
     spec = CameraSpec(width=width, height=width) if camera else None
     sim = Simulator(
-        SimConfig(world="door", seed=1, lockstep=True, camera=spec, zenoh_endpoint=endpoint, instance=150 + port % 40)
+        SimConfig(
+            world="door",
+            seed=1,
+            lockstep=True,
+            camera=spec,
+            zenoh_endpoint=endpoint,
+            instance=150 + port % 40,
+        )
     )
     client = open_session(ZenohSettings.client(endpoint))
     ack = client.declare_publisher(keys.lockstep_ack(sim.config.vehicle_name))
@@ -49,7 +56,12 @@ def measure(sim_seconds: float, width: int, camera: bool, port: int) -> dict[str
             deadline = time.monotonic() + 10.0
             while not sim.gate.attached and time.monotonic() < deadline:
                 sim.step()
-        t0_sim, t0_wall, r0, n0 = sim.t_s, time.perf_counter(), sim.render_time_s, sim.frames_rendered
+        t0_sim, t0_wall, r0, n0 = (
+            sim.t_s,
+            time.perf_counter(),
+            sim.render_time_s,
+            sim.frames_rendered,
+        )
         sim.run(duration_s=sim_seconds)
         wall = time.perf_counter() - t0_wall
         frames = sim.frames_rendered - n0
@@ -68,7 +80,9 @@ def measure(sim_seconds: float, width: int, camera: bool, port: int) -> dict[str
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--sim-seconds", type=float, default=10.0)
     ap.add_argument("--width", type=int, default=256)
     ap.add_argument("--port", type=int, default=17650)
@@ -76,10 +90,18 @@ def main() -> None:
     with_cam = measure(args.sim_seconds, args.width, True, args.port)
     no_cam = measure(args.sim_seconds, args.width, False, args.port + 1)
     limit = 1.0 / (with_cam["rate_hz"] * with_cam["render_ms"] / 1e3)
-    table = Table(title=f"SITL real-time factor, lockstep, {args.width}x{args.width} camera at {with_cam['rate_hz']:g} Hz")
+    table = Table(
+        title=f"SITL real-time factor, lockstep, {args.width}x{args.width} camera at {with_cam['rate_hz']:g} Hz"
+    )
     for col in ("case", "real-time factor", "render ms", "frames", "ack timeouts"):
         table.add_column(col, justify="right")
-    table.add_row("lockstep, camera", f"{with_cam['rtf']:.2f}", f"{with_cam['render_ms']:.2f}", f"{with_cam['frames']:.0f}", f"{with_cam['timeouts']:.0f}")
+    table.add_row(
+        "lockstep, camera",
+        f"{with_cam['rtf']:.2f}",
+        f"{with_cam['render_ms']:.2f}",
+        f"{with_cam['frames']:.0f}",
+        f"{with_cam['timeouts']:.0f}",
+    )
     table.add_row("lockstep, no camera", f"{no_cam['rtf']:.2f}", "-", "-", "-")
     table.add_row("render-bound limit 1/(rate x render)", f"{limit:.2f}", "", "", "")
     table.add_row("achieved / limit (goal >= 0.8)", f"{with_cam['rtf'] / limit:.2f}", "", "", "")

@@ -25,7 +25,9 @@ class Autopilot(str, Enum):
 
 
 @app.callback()
-def _root(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False) -> None:
+def _root(
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False,
+) -> None:
     logging.basicConfig(
         level=logging.DEBUG if verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
@@ -36,18 +38,34 @@ def _root(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug l
 def sitl(
     world: Annotated[str, typer.Option(help="World name: plain or door.")] = "door",
     seed: Annotated[int, typer.Option(help="Scene seed: same seed, same images.")] = 0,
-    lockstep: Annotated[bool, typer.Option(help="Run as fast as the controller answers each frame.")] = False,
-    speed: Annotated[float, typer.Option(help="Real-time speed factor (ignored with --lockstep).")] = 1.0,
-    autopilot: Annotated[Autopilot, typer.Option(help="MAVLink dialect to impersonate.")] = Autopilot.px4,
-    instance: Annotated[int, typer.Option(help="PX4 SITL instance: offsets every MAVLink port.")] = 0,
-    zenoh: Annotated[str, typer.Option(help="Zenoh endpoint to listen on ('none' to disable).")] = "tcp/127.0.0.1:7447",
-    no_camera: Annotated[bool, typer.Option("--no-camera", help="Do not render the camera.")] = False,
+    lockstep: Annotated[
+        bool, typer.Option(help="Run as fast as the controller answers each frame.")
+    ] = False,
+    speed: Annotated[
+        float, typer.Option(help="Real-time speed factor (ignored with --lockstep).")
+    ] = 1.0,
+    autopilot: Annotated[
+        Autopilot, typer.Option(help="MAVLink dialect to impersonate.")
+    ] = Autopilot.px4,
+    instance: Annotated[
+        int, typer.Option(help="PX4 SITL instance: offsets every MAVLink port.")
+    ] = 0,
+    zenoh: Annotated[
+        str, typer.Option(help="Zenoh endpoint to listen on ('none' to disable).")
+    ] = "tcp/127.0.0.1:7447",
+    no_camera: Annotated[
+        bool, typer.Option("--no-camera", help="Do not render the camera.")
+    ] = False,
     camera_size: Annotated[str, typer.Option(help="Camera image size WxH.")] = "256x256",
     camera_rate: Annotated[float, typer.Option(help="Camera frame rate, Hz (sim time).")] = 30.0,
-    camera_pitch_deg: Annotated[float, typer.Option(help="Camera mount pitch up from level, degrees.")] = 0.0,
+    camera_pitch_deg: Annotated[
+        float, typer.Option(help="Camera mount pitch up from level, degrees.")
+    ] = 0.0,
     gui: Annotated[bool, typer.Option(help="Open the PyBullet GUI (needs a display).")] = False,
     record: Annotated[Path | None, typer.Option(help="Write the judge's JSON record here.")] = None,
-    parent_pid: Annotated[int | None, typer.Option(help="Stop when this process is gone (embedded use).")] = None,
+    parent_pid: Annotated[
+        int | None, typer.Option(help="Stop when this process is gone (embedded use).")
+    ] = None,
 ) -> None:
     """Run the PyBullet SITL shim: a PX4 (or ArduPilot) vehicle on MAVLink/UDP."""
     from sitl.runner import run_sitl
@@ -71,17 +89,36 @@ def sitl(
 
 @app.command()
 def mission(
-    path: Annotated[Path, typer.Argument(help="Mission YAML, e.g. mission_skills/missions/door_cross.yaml.")],
+    path: Annotated[
+        Path, typer.Argument(help="Mission YAML, e.g. mission_skills/missions/door_cross.yaml.")
+    ],
     connect: Annotated[
-        str | None, typer.Option(help="Vehicle URL (udpin://0.0.0.0:14540, serial:///dev/ttyACM0:921600, tcpout://host:5760); default: the mission's, or the embedded SITL.")
+        str | None,
+        typer.Option(
+            help="Vehicle URL (udpin://0.0.0.0:14540, serial:///dev/ttyACM0:921600, tcpout://host:5760); default: the mission's, or the embedded SITL."
+        ),
     ] = None,
-    seed: Annotated[int, typer.Option(help="Scene seed of the embedded SITL; seeds the controller too.")] = 0,
-    foresight: Annotated[str | None, typer.Option(help="Override the mission's foresight backend (oracle, final-image, ...).")] = None,
-    autopilot: Annotated[str | None, typer.Option(help="Autopilot backend: mavlink (pymavlink) or mavsdk.")] = None,
-    controller: Annotated[str | None, typer.Option(help="Override the servo controller (rtvs, ibvs, lm, photometric, cam-axis).")] = None,
-    sitl_autopilot: Annotated[Autopilot, typer.Option(help="Dialect of the embedded SITL.")] = Autopilot.px4,
+    seed: Annotated[
+        int, typer.Option(help="Scene seed of the embedded SITL; seeds the controller too.")
+    ] = 0,
+    foresight: Annotated[
+        str | None,
+        typer.Option(help="Override the mission's foresight backend (oracle, final-image, ...)."),
+    ] = None,
+    autopilot: Annotated[
+        str | None, typer.Option(help="Autopilot backend: mavlink (pymavlink) or mavsdk.")
+    ] = None,
+    controller: Annotated[
+        str | None,
+        typer.Option(help="Override the servo controller (rtvs, ibvs, lm, photometric, cam-axis)."),
+    ] = None,
+    sitl_autopilot: Annotated[
+        Autopilot, typer.Option(help="Dialect of the embedded SITL.")
+    ] = Autopilot.px4,
     out: Annotated[Path, typer.Option(help="Where run folders go.")] = Path("runs"),
-    no_live: Annotated[bool, typer.Option("--no-live", help="Plain progress lines instead of the live display.")] = False,
+    no_live: Annotated[
+        bool, typer.Option("--no-live", help="Plain progress lines instead of the live display.")
+    ] = False,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the plots.")] = False,
 ) -> None:
     """Fly a mission: takeoff, imagine-and-servo, hard-coded skills, land. Without a vehicle
@@ -91,15 +128,24 @@ def mission(
     raise typer.Exit(
         fly(
             FlyOptions(
-                path=path, connect=connect, seed=seed, foresight=foresight, autopilot=autopilot,
-                controller=controller, sitl_autopilot=sitl_autopilot.value, out=out,
-                live=not no_live, plots=not no_plots,
+                path=path,
+                connect=connect,
+                seed=seed,
+                foresight=foresight,
+                autopilot=autopilot,
+                controller=controller,
+                sitl_autopilot=sitl_autopilot.value,
+                out=out,
+                live=not no_live,
+                plots=not no_plots,
             )
         )
     )
 
 
-dataset_app = typer.Typer(help="Render foresight datasets and check dataset folders.", no_args_is_help=True)
+dataset_app = typer.Typer(
+    help="Render foresight datasets and check dataset folders.", no_args_is_help=True
+)
 app.add_typer(dataset_app, name="dataset")
 
 
@@ -109,8 +155,12 @@ def dataset_door(
     episodes: Annotated[int, typer.Option(help="Sequences to render.")] = 720,
     frames: Annotated[int, typer.Option(help="Frames per sequence (paper ablation: 2, 4, 9).")] = 9,
     size: Annotated[int, typer.Option(help="Image width = height, px.")] = 256,
-    seed: Annotated[int | None, typer.Option(help="World seed of episode 0 (default 0; eval: 1000000).")] = None,
-    split: Annotated[str, typer.Option(help="train (seeds < 1000000) or eval (seeds >= 1000000).")] = "train",
+    seed: Annotated[
+        int | None, typer.Option(help="World seed of episode 0 (default 0; eval: 1000000).")
+    ] = None,
+    split: Annotated[
+        str, typer.Option(help="train (seeds < 1000000) or eval (seeds >= 1000000).")
+    ] = "train",
     jobs: Annotated[int, typer.Option(help="Worker processes.")] = 1,
 ) -> None:
     """Render door-crossing sequences (docs/datasets.md); rerun to resume."""
@@ -118,7 +168,9 @@ def dataset_door(
     from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset
 
     try:
-        config = DoorDatasetConfig(episodes=episodes, frames=frames, size=size, seed=seed, split=split)
+        config = DoorDatasetConfig(
+            episodes=episodes, frames=frames, size=size, seed=seed, split=split
+        )
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     if jobs < 1:
@@ -147,24 +199,57 @@ def dataset_check(
     except DatasetError as e:
         typer.echo(str(e), err=True)
         raise typer.Exit(1) from None
-    typer.echo(f"{path}: {m.kind}, {m.episodes} episodes x {m.frames_per_episode} frames, {m.split}: ok")
+    typer.echo(
+        f"{path}: {m.kind}, {m.episodes} episodes x {m.frames_per_episode} frames, {m.split}: ok"
+    )
 
 
-foresight_app = typer.Typer(help="Foresight (subgoal) models: serve one over Zenoh.", no_args_is_help=True)
+foresight_app = typer.Typer(
+    help="Foresight (subgoal) models: serve one over Zenoh.", no_args_is_help=True
+)
 app.add_typer(foresight_app, name="foresight")
 
 
 @foresight_app.command("serve")
 def foresight_serve(
-    model: Annotated[Path | None, typer.Option(help="Model folder (the backend's model_dir), e.g. for ip2p.")] = None,
-    backend: Annotated[str, typer.Option(help="Foresight backend by name: ip2p, final-image, ...")] = "ip2p",
-    option: Annotated[list[str] | None, typer.Option("--option", "-o", help="Backend option k=v (YAML value), repeatable: -o steps=20 -o image=goal.png.")] = None,
-    listen: Annotated[list[str] | None, typer.Option(help="Zenoh endpoint to listen on, repeatable (default tcp/127.0.0.1:7450 unless --connect).")] = None,
-    connect: Annotated[list[str] | None, typer.Option(help="Zenoh endpoint (router or peer) to connect to, repeatable.")] = None,
-    key: Annotated[str, typer.Option(help="The queryable's key; one per served model.")] = "i2s/foresight/imagine",
-    tls_config: Annotated[Path | None, typer.Option(help="YAML/JSON of Zenoh TLS settings (root_ca_certificate, listen_certificate, ...).")] = None,
+    model: Annotated[
+        Path | None, typer.Option(help="Model folder (the backend's model_dir), e.g. for ip2p.")
+    ] = None,
+    backend: Annotated[
+        str, typer.Option(help="Foresight backend by name: ip2p, final-image, ...")
+    ] = "ip2p",
+    option: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--option",
+            "-o",
+            help="Backend option k=v (YAML value), repeatable: -o steps=20 -o image=goal.png.",
+        ),
+    ] = None,
+    listen: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Zenoh endpoint to listen on, repeatable (default tcp/127.0.0.1:7450 unless --connect)."
+        ),
+    ] = None,
+    connect: Annotated[
+        list[str] | None,
+        typer.Option(help="Zenoh endpoint (router or peer) to connect to, repeatable."),
+    ] = None,
+    key: Annotated[
+        str, typer.Option(help="The queryable's key; one per served model.")
+    ] = "i2s/foresight/imagine",
+    tls_config: Annotated[
+        Path | None,
+        typer.Option(
+            help="YAML/JSON of Zenoh TLS settings (root_ca_certificate, listen_certificate, ...)."
+        ),
+    ] = None,
     mode: Annotated[str, typer.Option(help="Zenoh mode: peer, client or router.")] = "peer",
-    queue_size: Annotated[int, typer.Option(help="Requests that may wait behind the one being served; more get 'busy'.")] = 1,
+    queue_size: Annotated[
+        int,
+        typer.Option(help="Requests that may wait behind the one being served; more get 'busy'."),
+    ] = 1,
 ) -> None:
     """Serve a foresight backend on a Zenoh queryable until Ctrl-C or SIGTERM; prints a
     READY line once serving. Vehicles use it with `foresight: {backend: remote}`."""
@@ -208,32 +293,76 @@ def foresight_serve(
 
 @app.command("train-foresight")
 def train_foresight(
-    data: Annotated[Path, typer.Option(help="Dataset folder (docs/datasets.md), e.g. from `i2s-flight dataset door`.")],
-    out: Annotated[Path, typer.Option(help="Run folder: model/, checkpoints/, validation/, loss.jsonl.")],
-    init: Annotated[Path | None, typer.Option(help="Model folder to fine-tune (else a random model of --config).")] = None,
-    config: Annotated[str | None, typer.Option(help="Architecture when training from scratch: tiny or small (default small).")] = None,
+    data: Annotated[
+        Path,
+        typer.Option(
+            help="Dataset folder (docs/datasets.md), e.g. from `i2s-flight dataset door`."
+        ),
+    ],
+    out: Annotated[
+        Path, typer.Option(help="Run folder: model/, checkpoints/, validation/, loss.jsonl.")
+    ],
+    init: Annotated[
+        Path | None,
+        typer.Option(help="Model folder to fine-tune (else a random model of --config)."),
+    ] = None,
+    config: Annotated[
+        str | None,
+        typer.Option(
+            help="Architecture when training from scratch: tiny or small (default small)."
+        ),
+    ] = None,
     steps: Annotated[int, typer.Option(help="UNet optimiser steps (paper: 30000).")] = 30_000,
     lr: Annotated[float, typer.Option(help="Learning rate (paper: 5e-5).")] = 5e-5,
     warmup_steps: Annotated[int, typer.Option(help="Linear warm-up steps (paper: 500).")] = 500,
-    lr_schedule: Annotated[str, typer.Option(help="After warm-up: constant or cosine.")] = "constant",
+    lr_schedule: Annotated[
+        str, typer.Option(help="After warm-up: constant or cosine.")
+    ] = "constant",
     batch_size: Annotated[int, typer.Option(help="Pairs per micro-batch (paper: 4).")] = 4,
-    grad_accum: Annotated[int, typer.Option(help="Micro-batches per optimiser step (paper: 4).")] = 4,
-    size: Annotated[int, typer.Option(help="Training image width = height, px (paper: 256).")] = 256,
-    conditioning_dropout: Annotated[float, typer.Option(help="q: 2q of the pairs lose the prompt, q the images (paper: 0.05).")] = 0.05,
-    vae_steps: Annotated[int | None, typer.Option(help="Autoencoder steps first (default 2000 from scratch, 0 with --init).")] = None,
-    aux_view: Annotated[list[str] | None, typer.Option(help="Auxiliary view of the dataset to condition on, repeatable (default: all).")] = None,
-    mixed_precision: Annotated[str, typer.Option(help="auto, no, fp16 or bf16 (CUDA only).")] = "auto",
+    grad_accum: Annotated[
+        int, typer.Option(help="Micro-batches per optimiser step (paper: 4).")
+    ] = 4,
+    size: Annotated[
+        int, typer.Option(help="Training image width = height, px (paper: 256).")
+    ] = 256,
+    conditioning_dropout: Annotated[
+        float, typer.Option(help="q: 2q of the pairs lose the prompt, q the images (paper: 0.05).")
+    ] = 0.05,
+    vae_steps: Annotated[
+        int | None,
+        typer.Option(help="Autoencoder steps first (default 2000 from scratch, 0 with --init)."),
+    ] = None,
+    aux_view: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Auxiliary view of the dataset to condition on, repeatable (default: all)."
+        ),
+    ] = None,
+    mixed_precision: Annotated[
+        str, typer.Option(help="auto, no, fp16 or bf16 (CUDA only).")
+    ] = "auto",
     device: Annotated[str, typer.Option(help="auto, cpu, cuda, cuda:1, ...")] = "auto",
     seed: Annotated[int, typer.Option(help="Seeds the model, the data order and every draw.")] = 0,
-    checkpoint_every: Annotated[int, typer.Option(help="Checkpoint every N steps (0: only at the end).")] = 1000,
-    validate_every: Annotated[int, typer.Option(help="Validation subgoal grid every N steps (0: never).")] = 1000,
-    max_minutes: Annotated[float | None, typer.Option(help="Stop after this many minutes (checkpoint and model saved).")] = None,
-    resume: Annotated[bool, typer.Option("--resume", help="Go on from the latest checkpoint in --out.")] = False,
+    checkpoint_every: Annotated[
+        int, typer.Option(help="Checkpoint every N steps (0: only at the end).")
+    ] = 1000,
+    validate_every: Annotated[
+        int, typer.Option(help="Validation subgoal grid every N steps (0: never).")
+    ] = 1000,
+    max_minutes: Annotated[
+        float | None,
+        typer.Option(help="Stop after this many minutes (checkpoint and model saved)."),
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Go on from the latest checkpoint in --out.")
+    ] = False,
     no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bar.")] = False,
 ) -> None:
     """Train an InstructPix2Pix foresight (docs/foresight.md); the final model is OUT/model."""
     if init is not None and config is not None:
-        raise typer.BadParameter("--init and --config exclude each other (--init's model has its own)")
+        raise typer.BadParameter(
+            "--init and --config exclude each other (--init's model has its own)"
+        )
     from i2s_flight.datasets import DatasetError
     from i2s_flight.foresight.models import ModelFolderError
     from i2s_flight.foresight.train import TrainConfig, TrainError
@@ -266,7 +395,9 @@ def _camera_args(size: str, rate_hz: float, pitch_up_deg: float) -> dict[str, fl
     try:
         w, h = (int(x) for x in size.lower().split("x"))
     except ValueError:
-        raise typer.BadParameter(f"--camera-size: expected WxH such as 256x256, got {size!r}") from None
+        raise typer.BadParameter(
+            f"--camera-size: expected WxH such as 256x256, got {size!r}"
+        ) from None
     return {"width": w, "height": h, "rate_hz": rate_hz, "pitch_up_deg": pitch_up_deg}
 
 

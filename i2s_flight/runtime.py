@@ -56,8 +56,15 @@ class RuntimeConfig:
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.setpoint_rate_hz <= 50.0:
-            raise ValueError(f"RuntimeConfig.setpoint_rate_hz: expected 1..50 Hz, got {self.setpoint_rate_hz}")
-        for name in ("camera_stale_s", "heartbeat_lost_s", "command_max_age_s", "telemetry_max_age_s"):
+            raise ValueError(
+                f"RuntimeConfig.setpoint_rate_hz: expected 1..50 Hz, got {self.setpoint_rate_hz}"
+            )
+        for name in (
+            "camera_stale_s",
+            "heartbeat_lost_s",
+            "command_max_age_s",
+            "telemetry_max_age_s",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"RuntimeConfig.{name}: must be > 0, got {v}")
@@ -179,7 +186,9 @@ class FlightRuntime:
             try:
                 await asyncio.wait_for(self._frame_cond.wait_for(ready), timeout)
             except TimeoutError:
-                raise CameraTimeout(f"no new frame after index {after_index} within {timeout:.2f} s") from None
+                raise CameraTimeout(
+                    f"no new frame after index {after_index} within {timeout:.2f} s"
+                ) from None
             assert self._frame is not None
             return self._frame
 
@@ -266,7 +275,11 @@ class FlightRuntime:
         if not (np.all(np.isfinite(t.p_ned_m)) and math.isfinite(t.yaw_rad)):
             return None
         return VehicleSnapshot(
-            p_ned_m=t.p_ned_m, yaw_rad=t.yaw_rad, v_ned_m_s=t.v_ned_m_s, in_air=t.in_air, stamp_s=t.stamp_s
+            p_ned_m=t.p_ned_m,
+            yaw_rad=t.yaw_rad,
+            v_ned_m_s=t.v_ned_m_s,
+            in_air=t.in_air,
+            stamp_s=t.stamp_s,
         )
 
     # --- the tasks --------------------------------------------------------------------
@@ -292,8 +305,14 @@ class FlightRuntime:
             last_wall = now_wall
 
     async def _send_one(self, dt_s: float) -> None:
-        fresh = self._cmd is not None and self._wall() - self._cmd_wall <= self.config.command_max_age_s
-        requested = self._cmd if fresh and self._cmd is not None else BodyVelocityCommand.hold(self.now(), "no_fresh_command")
+        fresh = (
+            self._cmd is not None and self._wall() - self._cmd_wall <= self.config.command_max_age_s
+        )
+        requested = (
+            self._cmd
+            if fresh and self._cmd is not None
+            else BodyVelocityCommand.hold(self.now(), "no_fresh_command")
+        )
         # The stream checks the camera's age itself: the hold must not wait for the watchdog.
         stale = self.camera_fault or (
             self.camera is not None and self.camera.age_s() > self.config.camera_stale_s
@@ -326,7 +345,10 @@ class FlightRuntime:
             if hb > cfg.heartbeat_lost_s and not self.link_lost:
                 self.link_lost = True
                 self._offboard = False
-                f = LinkLost("link_lost", f"no autopilot HEARTBEAT for {hb:.2f} s (limit {cfg.heartbeat_lost_s} s)")
+                f = LinkLost(
+                    "link_lost",
+                    f"no autopilot HEARTBEAT for {hb:.2f} s (limit {cfg.heartbeat_lost_s} s)",
+                )
                 self.faults.append(f)
                 if self.log is not None:
                     self.log.fault(str(f))
@@ -337,7 +359,10 @@ class FlightRuntime:
                 if stale and not self.camera_fault and self._offboard:
                     self.camera_fault = True
                     self.hold("camera_stale")
-                    self.fault("camera_stale", f"no frame for {self.camera.age_s():.2f} s (limit {cfg.camera_stale_s} s)")
+                    self.fault(
+                        "camera_stale",
+                        f"no frame for {self.camera.age_s():.2f} s (limit {cfg.camera_stale_s} s)",
+                    )
                 elif not stale and self.camera_fault:
                     self.camera_fault = False
                     self._event("camera back")

@@ -31,9 +31,13 @@ class Intrinsics:
 
     def __post_init__(self) -> None:
         if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"Intrinsics: width/height must be > 0, got {self.width}x{self.height}")
+            raise ValueError(
+                f"Intrinsics: width/height must be > 0, got {self.width}x{self.height}"
+            )
         if not (np.isfinite(self.fx) and np.isfinite(self.fy) and self.fx > 0 and self.fy > 0):
-            raise ValueError(f"Intrinsics: fx, fy must be finite and > 0, got fx={self.fx}, fy={self.fy}")
+            raise ValueError(
+                f"Intrinsics: fx, fy must be finite and > 0, got fx={self.fx}, fy={self.fy}"
+            )
 
     @property
     def K(self) -> np.ndarray:
@@ -45,7 +49,9 @@ class Intrinsics:
     def from_fov(cls, width: int, height: int, vfov_deg: float) -> Intrinsics:
         """Square pixels, principal point at the image centre, vertical field of view."""
         fy = 0.5 * height / np.tan(np.radians(vfov_deg) / 2.0)
-        return cls(fx=fy, fy=fy, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0, width=width, height=height)
+        return cls(
+            fx=fy, fy=fy, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0, width=width, height=height
+        )
 
     def scaled(self, width: int, height: int) -> Intrinsics:
         sx, sy = width / self.width, height / self.height
@@ -176,4 +182,6 @@ class FlowField:
     def __post_init__(self) -> None:
         uv = self.uv_px
         if not isinstance(uv, np.ndarray) or uv.ndim != 3 or uv.shape[2] != 2:
-            raise ValueError(f"FlowField.uv_px: expected HxWx2, got shape {getattr(uv, 'shape', None)}")
+            raise ValueError(
+                f"FlowField.uv_px: expected HxWx2, got shape {getattr(uv, 'shape', None)}"
+            )

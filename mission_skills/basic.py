@@ -33,7 +33,14 @@ async def _ensure_offboard(ctx: SkillContext) -> None:
         await ctx.rt.enter_offboard()
 
 
-async def _fly_to(ctx: SkillContext, target_ned_m: np.ndarray, speed_m_s: float, acceptance_m: float, timeout_s: float, yaw_hold: float) -> SkillResult:
+async def _fly_to(
+    ctx: SkillContext,
+    target_ned_m: np.ndarray,
+    speed_m_s: float,
+    acceptance_m: float,
+    timeout_s: float,
+    yaw_hold: float,
+) -> SkillResult:
     """P-controller on position, capped at ``speed_m_s``, heading held."""
     rt = ctx.rt
     await _ensure_offboard(ctx)
@@ -99,7 +106,14 @@ class Goto:
         offset = np.asarray(self.step.offset_m, dtype=float)
         offset_ned = _yaw_rotation(t.yaw_rad) @ offset if self.step.frame == "body_frd" else offset
         timeout = self.step.effective_timeout_s
-        return await _fly_to(ctx, t.p_ned_m + offset_ned, self.step.speed_m_s, self.step.acceptance_m, timeout, t.yaw_rad)
+        return await _fly_to(
+            ctx,
+            t.p_ned_m + offset_ned,
+            self.step.speed_m_s,
+            self.step.acceptance_m,
+            timeout,
+            t.yaw_rad,
+        )
 
 
 class Yaw:
@@ -157,7 +171,9 @@ class Forward:
                 return SkillResult(True, f"flew {travelled:.2f} m")
             if rt.now() - start > timeout:
                 rt.hold("skill_hold")
-                return SkillResult(False, f"timeout after {travelled:.2f} m of {self.step.distance_m} m")
+                return SkillResult(
+                    False, f"timeout after {travelled:.2f} m of {self.step.distance_m} m"
+                )
             remaining = self.step.distance_m - travelled
             speed = min(self.step.speed_m_s, max(0.15, remaining))
             v_ned = heading * speed
@@ -200,5 +216,13 @@ class Rtl:
         return SkillResult(False, f"not home after {self.step.timeout_s:.0f} s")
 
 
-for _cls, _name in ((Takeoff, "takeoff"), (Hold, "hold"), (Goto, "goto"), (Yaw, "yaw"), (Forward, "forward"), (Land, "land"), (Rtl, "rtl")):
+for _cls, _name in (
+    (Takeoff, "takeoff"),
+    (Hold, "hold"),
+    (Goto, "goto"),
+    (Yaw, "yaw"),
+    (Forward, "forward"),
+    (Land, "land"),
+    (Rtl, "rtl"),
+):
     SKILLS.register(_name)(_cls)

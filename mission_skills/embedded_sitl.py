@@ -44,9 +44,13 @@ def free_instance(start: int = 1, stop: int = 100) -> int:
     """A PX4 SITL instance whose four UDP ports are all free (instance 0 is left to a real
     PX4 SITL or a user's own shim)."""
     for i in range(start, stop):
-        if all(_udp_free(p + i) for p in (PX4_API_REMOTE, PX4_API_LOCAL, PX4_GCS_REMOTE, PX4_GCS_LOCAL)):
+        if all(
+            _udp_free(p + i) for p in (PX4_API_REMOTE, PX4_API_LOCAL, PX4_GCS_REMOTE, PX4_GCS_LOCAL)
+        ):
             return i
-    raise RuntimeError(f"no free PX4 SITL instance in {start}..{stop - 1}: UDP ports 14540+i etc. all taken")
+    raise RuntimeError(
+        f"no free PX4 SITL instance in {start}..{stop - 1}: UDP ports 14540+i etc. all taken"
+    )
 
 
 def _instance_range() -> tuple[int, int]:
@@ -58,7 +62,9 @@ def _instance_range() -> tuple[int, int]:
     try:
         start, stop = int(first), int(last or first) + 1
     except ValueError:
-        raise ValueError(f"${INSTANCES_ENV}: expected FIRST-LAST, e.g. 150-159; got {text!r}") from None
+        raise ValueError(
+            f"${INSTANCES_ENV}: expected FIRST-LAST, e.g. 150-159; got {text!r}"
+        ) from None
     if not 0 <= start < stop <= 200:
         raise ValueError(f"${INSTANCES_ENV}: expected 0 <= FIRST <= LAST < 200; got {text!r}")
     return start, stop
@@ -115,18 +121,40 @@ class EmbeddedSitl:
     def _start_once(self, timeout_s: float) -> None:
         o = self.options
         cmd = [
-            sys.executable, "-m", "sitl",
-            "--world", o.world, "--seed", str(o.seed), "--autopilot", o.autopilot,
-            "--instance", str(self.instance), "--zenoh", self.zenoh_endpoint,
-            "--camera-size", f"{o.width}x{o.height}", "--camera-rate", str(o.rate_hz),
-            "--camera-pitch-deg", str(o.pitch_up_deg), "--record", str(self.record_path),
-            "--parent-pid", str(os.getpid()),
+            sys.executable,
+            "-m",
+            "sitl",
+            "--world",
+            o.world,
+            "--seed",
+            str(o.seed),
+            "--autopilot",
+            o.autopilot,
+            "--instance",
+            str(self.instance),
+            "--zenoh",
+            self.zenoh_endpoint,
+            "--camera-size",
+            f"{o.width}x{o.height}",
+            "--camera-rate",
+            str(o.rate_hz),
+            "--camera-pitch-deg",
+            str(o.pitch_up_deg),
+            "--record",
+            str(self.record_path),
+            "--parent-pid",
+            str(os.getpid()),
         ]
         cmd += ["--lockstep"] if o.lockstep else ["--speed", str(o.speed)]
         log.info("embedded SITL: %s", " ".join(cmd))
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self._proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+            start_new_session=True,
         )
         ready = threading.Event()
 
@@ -146,7 +174,9 @@ class EmbeddedSitl:
                 self.stop()
                 if "Address already in use" in tail or "cannot bind" in tail:
                     raise SitlPortTaken(tail)
-                raise RuntimeError(f"embedded SITL did not start (exit {self._proc.returncode}):\n{tail}")
+                raise RuntimeError(
+                    f"embedded SITL did not start (exit {self._proc.returncode}):\n{tail}"
+                )
 
     def alive(self) -> bool:
         return self._proc is not None and self._proc.poll() is None

@@ -95,14 +95,18 @@ def fly(opts: FlyOptions) -> int:
         console.print(str(e), markup=False, soft_wrap=True)
         return EXIT_INVALID
     except OSError as e:
-        console.print(f"cannot read mission {opts.path}: {e}", style="red", markup=False, soft_wrap=True)
+        console.print(
+            f"cannot read mission {opts.path}: {e}", style="red", markup=False, soft_wrap=True
+        )
         return EXIT_INVALID
     connection = opts.connect or mission.vehicle.connection or SITL_CONNECTION
     try:
         _check_names(mission, opts)
     except (KeyError, ValueError) as e:
         msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
-        console.print(f"invalid mission or option: {msg}", style="red", markup=False, soft_wrap=True)
+        console.print(
+            f"invalid mission or option: {msg}", style="red", markup=False, soft_wrap=True
+        )
         return EXIT_INVALID
 
     from i2s_flight.flightlog import RunFolder, plot_run
@@ -117,12 +121,19 @@ def fly(opts: FlyOptions) -> int:
             cam = mission.camera
             sitl = EmbeddedSitl(
                 SitlOptions(
-                    world="door", seed=opts.seed, autopilot=opts.sitl_autopilot,
-                    width=cam.width, height=cam.height, rate_hz=cam.fps, pitch_up_deg=cam.mount.pitch_up_deg,
+                    world="door",
+                    seed=opts.seed,
+                    autopilot=opts.sitl_autopilot,
+                    width=cam.width,
+                    height=cam.height,
+                    rate_hz=cam.fps,
+                    pitch_up_deg=cam.mount.pitch_up_deg,
                 ),
                 record_path=run.path / "judge.json",
             )
-            console.print(f"starting the embedded SITL (door world, seed {opts.seed}, {opts.sitl_autopilot}, lockstep)")
+            console.print(
+                f"starting the embedded SITL (door world, seed {opts.seed}, {opts.sitl_autopilot}, lockstep)"
+            )
             sitl.start()
             connection = sitl.url
         progress = Progress(console, opts.live)
@@ -155,7 +166,9 @@ def fly(opts: FlyOptions) -> int:
         except Exception as e:  # plots are a convenience; never fail a flight on them
             log.warning("plots failed: %s", e)
     colour = "green" if code == EXIT_OK else "red"
-    console.print(f"[{colour}]mission {mission.name}: {summary['outcome']} (exit {code})[/{colour}]  {run.path}")
+    console.print(
+        f"[{colour}]mission {mission.name}: {summary['outcome']} (exit {code})[/{colour}]  {run.path}"
+    )
     return code
 
 
@@ -173,12 +186,18 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
 
     ap = opts.autopilot or mission.vehicle.autopilot
     if ap not in AUTOPILOTS:
-        raise KeyError(f"--autopilot / vehicle.autopilot: unknown {ap!r}; known: {', '.join(AUTOPILOTS.names())}")
+        raise KeyError(
+            f"--autopilot / vehicle.autopilot: unknown {ap!r}; known: {', '.join(AUTOPILOTS.names())}"
+        )
     if mission.camera.backend not in CAMERAS:
-        raise KeyError(f"camera.backend: unknown {mission.camera.backend!r}; known: {', '.join(CAMERAS.names())}")
+        raise KeyError(
+            f"camera.backend: unknown {mission.camera.backend!r}; known: {', '.join(CAMERAS.names())}"
+        )
     fs = opts.foresight or (mission.foresight.backend if mission.foresight else None)
     if fs is not None and fs not in FORESIGHTS and fs not in FORESIGHT_BUILDERS:
-        raise KeyError(f"--foresight / foresight.backend: unknown {fs!r}; known: {', '.join(FORESIGHTS.names())}")
+        raise KeyError(
+            f"--foresight / foresight.backend: unknown {fs!r}; known: {', '.join(FORESIGHTS.names())}"
+        )
     for i, step in enumerate(mission.steps):
         name = getattr(step, "controller", None)
         if opts.controller:
@@ -187,7 +206,9 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
                 object.__setattr__(step, "controller", step_ctl)
             name = step_ctl if name is not None else None
         if name is not None and name not in CONTROLLERS:
-            raise KeyError(f"steps[{i}].controller: unknown {name!r}; known: {', '.join(CONTROLLERS.names())}")
+            raise KeyError(
+                f"steps[{i}].controller: unknown {name!r}; known: {', '.join(CONTROLLERS.names())}"
+            )
     foresight_timeout_s(mission)
 
 
@@ -201,11 +222,15 @@ def foresight_timeout_s(mission: Mission) -> float:
     number = isinstance(value, (int, float)) and not isinstance(value, bool)
     if not (number and math.isfinite(value) and value > 0):
         where = mission.where(("foresight", "options", "timeout_s"))
-        raise ValueError(f"{where}: foresight.options.timeout_s: expected seconds > 0, got {value!r}")
+        raise ValueError(
+            f"{where}: foresight.options.timeout_s: expected seconds > 0, got {value!r}"
+        )
     return float(value)
 
 
-async def _fly_async(mission: Mission, opts: FlyOptions, url: str, sitl: Any, run: Any, progress: Progress) -> tuple[dict[str, Any], int]:
+async def _fly_async(
+    mission: Mission, opts: FlyOptions, url: str, sitl: Any, run: Any, progress: Progress
+) -> tuple[dict[str, Any], int]:
     from i2s_flight.autopilot import open_autopilot
     from i2s_flight.autopilot.base import AutopilotError
     from i2s_flight.link.config import ZenohSettings, open_session
@@ -224,15 +249,27 @@ async def _fly_async(mission: Mission, opts: FlyOptions, url: str, sitl: Any, ru
         await ap.connect(timeout_s=mission.vehicle.connect_timeout_s)
         await ap.wait_ready(timeout_s=mission.vehicle.connect_timeout_s)
         flightlog.event("connected", url=url, autopilot=ap.name)
-        endpoint = sitl.zenoh_endpoint if sitl is not None else mission.camera.options.get("endpoint", "tcp/127.0.0.1:7447")
+        endpoint = (
+            sitl.zenoh_endpoint
+            if sitl is not None
+            else mission.camera.options.get("endpoint", "tcp/127.0.0.1:7447")
+        )
         session = open_session(ZenohSettings.client(endpoint))
-        env = FlightEnv(session=session, simulated=sitl is not None, lockstep=sitl is not None and sitl.options.lockstep)
+        env = FlightEnv(
+            session=session,
+            simulated=sitl is not None,
+            lockstep=sitl is not None and sitl.options.lockstep,
+        )
         camera = build_camera(mission, env)
         await camera.start()
         foresight = build_foresight(mission, env, opts.foresight)
         # In lockstep the simulator pauses for the app, so frames arrive as fast as both
         # sides manage together: the wall-clock staleness limit is relaxed there only.
-        runtime_cfg = RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S) if env.lockstep else RuntimeConfig()
+        runtime_cfg = (
+            RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S)
+            if env.lockstep
+            else RuntimeConfig()
+        )
         rt = FlightRuntime(ap, camera, mission.limits, flightlog, runtime_cfg)
         clock[0] = rt.now
         T_body_cam = mount_of(mission.camera).T_body_cam
@@ -240,13 +277,26 @@ async def _fly_async(mission: Mission, opts: FlyOptions, url: str, sitl: Any, ru
         def on_progress(**kw: Any) -> None:
             t = ap.telemetry()
             kw.setdefault("t_s", rt.now())
-            kw.update(mode=t.mode, height_m=float(t.height_m) if math.isfinite(t.height_m) else float("nan"),
-                      speed_m_s=float((t.v_ned_m_s[:2] ** 2).sum() ** 0.5) if math.isfinite(t.v_ned_m_s[0]) else 0.0)
+            kw.update(
+                mode=t.mode,
+                height_m=float(t.height_m) if math.isfinite(t.height_m) else float("nan"),
+                speed_m_s=float((t.v_ned_m_s[:2] ** 2).sum() ** 0.5)
+                if math.isfinite(t.v_ned_m_s[0])
+                else 0.0,
+            )
             progress(**kw)
 
-        ctx = SkillContext(rt=rt, camera=camera, foresight=foresight, flightlog=flightlog, run=run,
-                           T_body_cam=T_body_cam, seed=opts.seed, progress=on_progress,
-                           foresight_timeout_s=foresight_timeout_s(mission))
+        ctx = SkillContext(
+            rt=rt,
+            camera=camera,
+            foresight=foresight,
+            flightlog=flightlog,
+            run=run,
+            T_body_cam=T_body_cam,
+            seed=opts.seed,
+            progress=on_progress,
+            foresight_timeout_s=foresight_timeout_s(mission),
+        )
         # A full collection over torch/diffusers' objects can hold the GIL for 0.3-0.7 s:
         # freeze what start-up allocated so the setpoint stream is never starved.
         gc.collect()
@@ -259,8 +309,12 @@ async def _fly_async(mission: Mission, opts: FlyOptions, url: str, sitl: Any, ru
         finally:
             loop.remove_signal_handler(signal.SIGINT)
         flightlog.event("mission ended", ok=report.ok, failure=report.failure)
-        return {"ok": report.ok, "report": report.to_json(), "faults": [str(f) for f in rt.faults],
-                "setpoints_sent": rt.stream.sent}, (EXIT_OK if report.ok else EXIT_FAILED)
+        return {
+            "ok": report.ok,
+            "report": report.to_json(),
+            "faults": [str(f) for f in rt.faults],
+            "setpoints_sent": rt.stream.sent,
+        }, (EXIT_OK if report.ok else EXIT_FAILED)
     except LinkLost as e:
         flightlog.fault(f"link lost: {e}")
         return {"ok": False, "failure": str(e)}, EXIT_LINK_LOST
@@ -287,7 +341,9 @@ class _live:
 
     def __enter__(self) -> None:
         if self.progress.enabled:
-            self.progress.live = Live(self.progress.render(), console=self.progress.console, refresh_per_second=4)
+            self.progress.live = Live(
+                self.progress.render(), console=self.progress.console, refresh_per_second=4
+            )
             self.progress.live.__enter__()
 
     def __exit__(self, *exc: object) -> None:

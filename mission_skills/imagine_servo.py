@@ -76,8 +76,12 @@ class ImagineServo:
             while not task.done():
                 rt.check()
                 # Both clocks: sim time may run faster or slower than the wall.
-                if rt.now() - start_t > timeout_s and time.monotonic() - start_wall > min(timeout_s, 1.0):
-                    raise ForesightTimeout(f"foresight {ctx.foresight.name!r}: no subgoal within {timeout_s:.1f} s")
+                if rt.now() - start_t > timeout_s and time.monotonic() - start_wall > min(
+                    timeout_s, 1.0
+                ):
+                    raise ForesightTimeout(
+                        f"foresight {ctx.foresight.name!r}: no subgoal within {timeout_s:.1f} s"
+                    )
                 rt.hold("skill_hold")
                 try:
                     f = await rt.next_frame(last, timeout_s=0.1)
@@ -93,7 +97,9 @@ class ImagineServo:
 
     async def run(self, ctx: SkillContext) -> SkillResult:
         if ctx.foresight is None:
-            return SkillResult(False, "imagine_servo needs a foresight backend (mission: foresight:)")
+            return SkillResult(
+                False, "imagine_servo needs a foresight backend (mission: foresight:)"
+            )
         rt, st = ctx.rt, self.step
         if not rt.offboard:
             await rt.enter_offboard()
@@ -107,7 +113,9 @@ class ImagineServo:
             for k in range(st.subgoal_budget):
                 if rt.now() > deadline:
                     rt.hold("skill_hold")
-                    return SkillResult(False, f"timeout after {st.timeout_s:.0f} s at subgoal {k}", {"subgoals": k})
+                    return SkillResult(
+                        False, f"timeout after {st.timeout_s:.0f} s at subgoal {k}", {"subgoals": k}
+                    )
                 frame = await rt.next_frame(last_index)
                 ctx.progress(skill=self.name, subgoal=k, status="imagining")
                 try:
@@ -119,20 +127,45 @@ class ImagineServo:
                     ctx.run.save_image("subgoals", f"{k:03d}", subgoal.rgb)
                 diff = subgoal_difference(previous, subgoal) if previous is not None else math.inf
                 if ctx.flightlog is not None:
-                    ctx.flightlog.write("subgoal", t_s=rt.now(), subgoal=k, difference=diff, source=subgoal.source, info=subgoal.info)
+                    ctx.flightlog.write(
+                        "subgoal",
+                        t_s=rt.now(),
+                        subgoal=k,
+                        difference=diff,
+                        source=subgoal.source,
+                        info=subgoal.info,
+                    )
                 if diff < st.eps_p:
                     rt.hold("skill_hold")
-                    return SkillResult(True, f"arrived: subgoal {k} differs by {diff:.0f} < eps_p {st.eps_p:g}", {"subgoals": k, "pe": pe_history})
+                    return SkillResult(
+                        True,
+                        f"arrived: subgoal {k} differs by {diff:.0f} < eps_p {st.eps_p:g}",
+                        {"subgoals": k, "pe": pe_history},
+                    )
                 previous = subgoal
-                pe, last_index, n = await self._servo(ctx, controller, subgoal, k, total_steps, deadline)
+                pe, last_index, n = await self._servo(
+                    ctx, controller, subgoal, k, total_steps, deadline
+                )
                 total_steps += n
                 pe_history.append(pe)
                 if ctx.run is not None and rt._frame is not None:
                     ctx.run.save_image("reached", f"{k:03d}", rt._frame.rgb)
         rt.hold("skill_hold")
-        return SkillResult(True, f"subgoal budget {st.subgoal_budget} spent", {"subgoals": st.subgoal_budget, "pe": pe_history})
+        return SkillResult(
+            True,
+            f"subgoal budget {st.subgoal_budget} spent",
+            {"subgoals": st.subgoal_budget, "pe": pe_history},
+        )
 
-    async def _servo(self, ctx: SkillContext, controller: Controller, subgoal: Subgoal, k: int, step0: int, deadline: float) -> tuple[float, int, int]:
+    async def _servo(
+        self,
+        ctx: SkillContext,
+        controller: Controller,
+        subgoal: Subgoal,
+        k: int,
+        step0: int,
+        deadline: float,
+    ) -> tuple[float, int, int]:
         rt, st = ctx.rt, self.step
         prev_frame: Frame | None = None
         # Controllers that solve in 4 DoF take the current roll/pitch (keyword-only extra).
@@ -146,12 +179,20 @@ class ImagineServo:
             frame = await rt.next_frame(last_index)
             last_index = frame.index
             obs = ServoObservation(current=frame, goal_rgb=subgoal.rgb, previous=prev_frame)
-            kw = {"R_level_body": _level_from_body(ctx.autopilot.telemetry().q_ned_frd)} if takes_attitude else {}
+            kw = (
+                {"R_level_body": _level_from_body(ctx.autopilot.telemetry().q_ned_frd)}
+                if takes_attitude
+                else {}
+            )
             try:
                 out = await asyncio.to_thread(controller.step, obs, **kw)
                 cmd = body_command_from_twist(out.twist, rt.now(), "servo")
-                if not (np.all(np.isfinite(cmd.v_body_frd_m_s)) and math.isfinite(cmd.yaw_rate_rad_s)):
-                    raise ValueError(f"controller {controller.name!r} returned a non-finite command {cmd}")
+                if not (
+                    np.all(np.isfinite(cmd.v_body_frd_m_s)) and math.isfinite(cmd.yaw_rate_rad_s)
+                ):
+                    raise ValueError(
+                        f"controller {controller.name!r} returned a non-finite command {cmd}"
+                    )
             except ValueError as e:
                 faults += 1
                 rt.hold("skill_hold")
@@ -165,11 +206,17 @@ class ImagineServo:
             rt.frame_done(frame)
             pe = out.photometric_error
             if ctx.flightlog is not None:
-                ctx.flightlog.servo(step=step0 + n, subgoal=k, photometric_error=pe, twist=out.twist, t_s=rt.now(), timings_s=out.timings_s)
+                ctx.flightlog.servo(
+                    step=step0 + n,
+                    subgoal=k,
+                    photometric_error=pe,
+                    twist=out.twist,
+                    t_s=rt.now(),
+                    timings_s=out.timings_s,
+                )
             ctx.progress(skill=self.name, subgoal=k, pe=pe, step=n, status="servoing")
             if pe < st.eps_phi:
                 break
             prev_frame = frame
         rt.hold("skill_hold")
         return pe, last_index, n
-

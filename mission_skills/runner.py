@@ -69,7 +69,11 @@ async def run_mission(mission: Mission, ctx: SkillContext) -> MissionReport:
         except BaseException:
             await _safe_end(ctx)
             raise
-        reports.append(StepReport(i, skill.name, result.ok, result.detail, t0, rt.now(), _jsonable(result.data)))
+        reports.append(
+            StepReport(
+                i, skill.name, result.ok, result.detail, t0, rt.now(), _jsonable(result.data)
+            )
+        )
         _log_skill(ctx, i, skill.name, "ok" if result.ok else "failed", detail=result.detail)
         if not result.ok:
             where = mission.where(("steps", i)) if hasattr(mission, "where") else f"steps[{i}]"

@@ -46,7 +46,8 @@ def intrinsics_of(cam: CameraConfig) -> Intrinsics:
 
 
 def mount_of(cam: CameraConfig) -> CameraMount:
-    return CameraMount(pitch_up_deg=cam.mount.pitch_up_deg, offset_frd_m=tuple(cam.mount.offset_frd_m))  # type: ignore[arg-type]
+    x, y, z = (float(v) for v in cam.mount.offset_frd_m)
+    return CameraMount(pitch_up_deg=cam.mount.pitch_up_deg, offset_frd_m=(x, y, z))
 
 
 def build_camera(mission: Mission, env: FlightEnv) -> Camera:
@@ -76,11 +77,15 @@ def world_info(env: FlightEnv, timeout_s: float = 5.0) -> dict[str, Any]:
 @FORESIGHT_BUILDERS.register("oracle")
 def _oracle(options: dict[str, Any], env: FlightEnv) -> Foresight:
     if not env.simulated:
-        raise ValueError("foresight 'oracle' is privileged (simulator only); use ip2p or remote on a vehicle")
+        raise ValueError(
+            "foresight 'oracle' is privileged (simulator only); use ip2p or remote on a vehicle"
+        )
     door = options.pop("door", None) or world_info(env).get("door")
     if door is None:
         raise ValueError("foresight 'oracle': the simulated world has no door")
-    return FORESIGHTS.create("oracle", door=door, vehicle=env.vehicle, camera=env.camera, session=env.session, **options)
+    return FORESIGHTS.create(
+        "oracle", door=door, vehicle=env.vehicle, camera=env.camera, session=env.session, **options
+    )
 
 
 class _SimFinalImage:
@@ -119,7 +124,9 @@ def _final_image(options: dict[str, Any], env: FlightEnv) -> Foresight:
     if "image" in options:
         return FORESIGHTS.create("final-image", **options)
     if not env.simulated:
-        raise ValueError("foresight 'final-image': give options.image (a goal image file) on a vehicle")
+        raise ValueError(
+            "foresight 'final-image': give options.image (a goal image file) on a vehicle"
+        )
     return _SimFinalImage(_oracle({}, env))  # type: ignore[return-value]
 
 
@@ -142,7 +149,9 @@ def _remote(options: dict[str, Any], env: FlightEnv) -> Foresight:
     return FORESIGHTS.create("remote", **opts)
 
 
-def build_foresight(mission: Mission, env: FlightEnv, override: str | None = None) -> Foresight | None:
+def build_foresight(
+    mission: Mission, env: FlightEnv, override: str | None = None
+) -> Foresight | None:
     if mission.foresight is None and override is None:
         return None
     name = override or (mission.foresight.backend if mission.foresight else "")

@@ -65,7 +65,9 @@ class LockstepGate:
         """A controller acknowledged recently: lockstep applies."""
         return time.monotonic() - self._last_ack_wall < self.attach_window_s
 
-    def wait(self, frame_index: int, idle: Callable[[], None] | None = None, idle_period_s: float = 0.05) -> bool:
+    def wait(
+        self, frame_index: int, idle: Callable[[], None] | None = None, idle_period_s: float = 0.05
+    ) -> bool:
         """Block until ``frame_index`` is acknowledged; False on timeout.
 
         ``idle`` runs every ``idle_period_s`` while waiting: the simulator keeps its

@@ -200,7 +200,9 @@ class Simulator:
             if self.config.lockstep and self.gate.attached:
                 self.gate.wait(
                     self.frame_index,
-                    idle=lambda: self.endpoint.service(self.t_s, time.monotonic(), self.vehicle.state),
+                    idle=lambda: self.endpoint.service(
+                        self.t_s, time.monotonic(), self.vehicle.state
+                    ),
                 )
                 self.pacer.rebase(self.t_s)
         self.last_frame = frame

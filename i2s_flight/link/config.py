@@ -27,11 +27,15 @@ class ZenohSettings:
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
-            raise ValueError(f"ZenohSettings.mode: expected peer, client or router, got {self.mode!r}")
+            raise ValueError(
+                f"ZenohSettings.mode: expected peer, client or router, got {self.mode!r}"
+            )
         for name in ("listen", "connect"):
             for ep in getattr(self, name):
                 if "/" not in ep:
-                    raise ValueError(f"ZenohSettings.{name}: endpoint {ep!r} is not of the form proto/host:port")
+                    raise ValueError(
+                        f"ZenohSettings.{name}: endpoint {ep!r} is not of the form proto/host:port"
+                    )
 
     @classmethod
     def server(cls, endpoint: str = DEFAULT_SIM_ENDPOINT) -> ZenohSettings:

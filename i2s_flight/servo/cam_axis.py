@@ -20,7 +20,9 @@ class CamAxis:
 
     name = "cam-axis"
 
-    def __init__(self, speed_m_s: float = 0.2, dof: DofSpec | str = "camera6", seed: int | None = None) -> None:
+    def __init__(
+        self, speed_m_s: float = 0.2, dof: DofSpec | str = "camera6", seed: int | None = None
+    ) -> None:
         if not np.isfinite(speed_m_s):
             raise ValueError(f"CamAxis.speed_m_s: expected a finite speed, got {speed_m_s}")
         self.speed_m_s = float(speed_m_s)

@@ -230,7 +230,9 @@ def _udp_ports_free(instance: int) -> bool:
 def _wait_for_log(out: Path, predicate: Any, timeout_s: float, proc: subprocess.Popen[str]) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        assert proc.poll() is None, f"the mission exited early ({proc.returncode})"
+        if proc.poll() is not None:
+            output = proc.stdout.read() if proc.stdout else ""
+            raise AssertionError(f"the mission exited early ({proc.returncode}):\n{output[-4000:]}")
         for log in out.glob("*/flight.jsonl"):
             try:
                 if any(predicate(r) for r in read_log(log)):

@@ -22,7 +22,9 @@ def test_multirotor_dof_gives_a_body_twist_with_yaw_rate_only(name: str) -> None
     ctl.reset(0)
     current = frame_at((0.0, 0.0, 0.0))
     goal = frame_at((0.0, 0.0, 0.02 if name == "photometric" else 0.10))  # ahead along the axis
-    out = ctl.step(ServoObservation(current=current, goal_rgb=goal.rgb, previous=frame_at((0.0, 0.0, -0.02))))
+    out = ctl.step(
+        ServoObservation(current=current, goal_rgb=goal.rgb, previous=frame_at((0.0, 0.0, -0.02)))
+    )
     assert out.twist.frame == "body_frd"
     assert out.twist.w_rad_s[0] == 0.0 and out.twist.w_rad_s[1] == 0.0
     v = out.twist.v_m_s

@@ -169,7 +169,9 @@ def test_service_killed_mid_mission_times_out_holds_then_lands(tmp_path: Path) -
     ), report
     assert report["safe_end"] == "held, then landed", report
     faults = [r for r in records if r["kind"] == "fault"]
-    assert any("foresight: remote: no subgoal" in r["message"] for r in faults), faults
+    assert any("no subgoal" in r["message"] for r in faults), (
+        faults
+    )  # the remote's or the skill's deadline
     assert len([r for r in records if r["kind"] == "subgoal"]) == 1
     # While the second subgoal was awaited the vehicle held: every setpoint from the last
     # servo step to the fault asks for zero velocity, and (once the governor's deceleration
