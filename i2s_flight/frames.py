@@ -7,6 +7,7 @@ with the same reading.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,6 +95,11 @@ def matrix_to_euler(R: np.ndarray) -> tuple[float, float, float]:
     roll = float(np.arctan2(R[2, 1], R[2, 2]))
     yaw = float(np.arctan2(R[1, 0], R[0, 0]))
     return roll, pitch, yaw
+
+
+def wrap_angle(a_rad: float) -> float:
+    """An angle in [-pi, pi)."""
+    return (a_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def skew(v: np.ndarray) -> np.ndarray:

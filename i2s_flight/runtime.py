@@ -192,6 +192,10 @@ class FlightRuntime:
             assert self._frame is not None
             return self._frame
 
+    @property
+    def latest_frame(self) -> Frame | None:
+        return self._frame
+
     def frame_done(self, frame: Frame) -> None:
         if self.camera is not None:
             self.camera.done(frame)

@@ -11,17 +11,13 @@ import math
 
 import numpy as np
 
-from i2s_flight.frames import euler_to_matrix
+from i2s_flight.frames import euler_to_matrix, wrap_angle
 from i2s_flight.types import BodyVelocityCommand
 from mission_skills import schema
 from mission_skills.skill import SKILLS, SkillContext, SkillResult
 
 TICK_S = 0.05  # skills refresh their command at 20 Hz (wall); the stream sends at its own rate
 ALT_HOLD_GAIN = 1.0  # vz = gain * altitude error: pure velocity control drifts in altitude
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _yaw_rotation(yaw_rad: float) -> np.ndarray:
@@ -59,7 +55,7 @@ async def _fly_to(
         v_ned = err_ned * min(1.0, speed_m_s / max(dist, 1e-6))
         v_ned = v_ned * min(1.0, dist / 0.5 + 0.2)  # slow down over the last half metre
         v_body = _yaw_rotation(t.yaw_rad).T @ v_ned
-        yaw_rate = -1.0 * _wrap(t.yaw_rad - yaw_hold)
+        yaw_rate = -1.0 * wrap_angle(t.yaw_rad - yaw_hold)
         rt.command(BodyVelocityCommand(v_body, yaw_rate, rt.now(), "goto"))
         await asyncio.sleep(TICK_S)
 
@@ -133,7 +129,7 @@ class Yaw:
         while True:
             rt.check()
             t = ctx.autopilot.telemetry()
-            err = _wrap(target - t.yaw_rad)
+            err = wrap_angle(target - t.yaw_rad)
             if abs(err) < math.radians(2.0):
                 rt.hold("skill_hold")
                 return SkillResult(True, f"heading {math.degrees(t.yaw_rad):.1f} deg")
@@ -179,7 +175,7 @@ class Forward:
             v_ned = heading * speed
             v_ned[2] = ALT_HOLD_GAIN * (z0 - float(t.p_ned_m[2]))
             v_body = _yaw_rotation(t.yaw_rad).T @ v_ned
-            yaw_rate = -1.0 * _wrap(t.yaw_rad - yaw0)
+            yaw_rate = -1.0 * wrap_angle(t.yaw_rad - yaw0)
             rt.command(BodyVelocityCommand(v_body, yaw_rate, rt.now(), "forward"))
             await asyncio.sleep(TICK_S)
 

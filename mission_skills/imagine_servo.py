@@ -148,8 +148,9 @@ class ImagineServo:
                 )
                 total_steps += n
                 pe_history.append(pe)
-                if ctx.run is not None and rt._frame is not None:
-                    ctx.run.save_image("reached", f"{k:03d}", rt._frame.rgb)
+                reached = rt.latest_frame
+                if ctx.run is not None and reached is not None:
+                    ctx.run.save_image("reached", f"{k:03d}", reached.rgb)
         rt.hold("skill_hold")
         return SkillResult(
             True,

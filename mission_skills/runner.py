@@ -76,8 +76,7 @@ async def run_mission(mission: Mission, ctx: SkillContext) -> MissionReport:
         )
         _log_skill(ctx, i, skill.name, "ok" if result.ok else "failed", detail=result.detail)
         if not result.ok:
-            where = mission.where(("steps", i)) if hasattr(mission, "where") else f"steps[{i}]"
-            failure = f"{where}: {skill.name} failed: {result.detail}"
+            failure = f"{mission.where(('steps', i))}: {skill.name} failed: {result.detail}"
             log.error("%s", failure)
             return MissionReport(False, reports, failure, await _safe_end(ctx))
     return MissionReport(True, reports)

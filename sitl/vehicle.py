@@ -29,7 +29,7 @@ from typing import Literal
 
 import numpy as np
 
-from i2s_flight.frames import matrix_to_euler, quat_to_matrix
+from i2s_flight.frames import matrix_to_euler, quat_to_matrix, wrap_angle
 
 GRAVITY_M_S2 = 9.80665
 ControlMode = Literal["idle", "setpoint", "rates"]
@@ -344,10 +344,6 @@ def _quat_from_columns(
     return w / n, x / n, y / n, z / n
 
 
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 class Quadrotor:
     """The vehicle: call :meth:`step` once per tick of ``dt_s`` with the current target."""
 
@@ -638,7 +634,7 @@ class Quadrotor:
         elif on_ground:
             yaw_sp = yaw_now
         else:
-            yaw_sp = _wrap_pi(yaw_sp + yawspeed * dt)
+            yaw_sp = wrap_angle(yaw_sp + yawspeed * dt)
         self._yaw_sp = yaw_sp
         if on_ground:
             yawspeed = 0.0

@@ -46,7 +46,7 @@ from i2s_flight.foresight.base import (
     Subgoal,
     check_subgoal,
 )
-from i2s_flight.frames import make_transform, matrix_to_quat, quat_to_matrix
+from i2s_flight.frames import make_transform, matrix_to_quat, quat_to_matrix, wrap_angle
 from i2s_flight.link import keys
 from i2s_flight.link.codec import PayloadError, decode_frame, encode_pose
 from i2s_flight.link.config import DEFAULT_SIM_ENDPOINT, ZenohSettings, open_session
@@ -134,10 +134,6 @@ def camera_heading_elevation(R_ned_cam: np.ndarray) -> tuple[float, float]:
     return math.atan2(z[1], z[0]), math.asin(float(np.clip(-z[2], -1.0, 1.0)))
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 @dataclass(frozen=True)
 class ExpertPath:
     """Waypoints ``T_ned_cam`` (4x4) at arc lengths ``s_m`` (metres from the start) along a
@@ -212,7 +208,7 @@ def expert_path(
     length = float(curve_s[-1])
     count = max(1, math.ceil(length / spacing_m - 1e-9))
     s_wp = np.linspace(length / count, length, count)
-    turn = _wrap(heading_end - heading0)
+    turn = wrap_angle(heading_end - heading0)
     waypoints = []
     for s in s_wp:
         p = np.array([np.interp(s, curve_s, curve[:, k]) for k in range(3)])
