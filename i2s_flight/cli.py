@@ -401,6 +401,15 @@ def _camera_args(size: str, rate_hz: float, pitch_up_deg: float) -> dict[str, fl
     return {"width": w, "height": h, "rate_hz": rate_hz, "pitch_up_deg": pitch_up_deg}
 
 
+def _add_eval() -> None:
+    from evaluation.cli import eval_app  # light: the commands import their work lazily
+
+    app.add_typer(eval_app, name="eval")
+
+
+_add_eval()
+
+
 def main() -> None:
     app()
 

@@ -1,0 +1,88 @@
+"""``i2s-flight eval ...``: the evaluation commands (heavy imports stay inside them)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+eval_app = typer.Typer(
+    help="Evaluate methods on held-out scenes and write a results folder.", no_args_is_help=True
+)
+
+
+@eval_app.command("door")
+def eval_door(
+    seeds: Annotated[str, typer.Option(help="World seeds: A-B (inclusive), A,B,C or a mix.")],
+    methods: Annotated[
+        str,
+        typer.Option(
+            help="Comma-separated: oracle, rtvs-final, cam-axis, ip2p:DIR, pose-diffusion:DIR."
+        ),
+    ],
+    out: Annotated[Path, typer.Option(help="Results folder (new, or one to resume).")],
+    jobs: Annotated[int, typer.Option(help="Episodes flown in parallel.")] = 1,
+    mission: Annotated[
+        Path | None,
+        typer.Option(help="Base mission (default: the shipped door_cross.yaml)."),
+    ] = None,
+    size: Annotated[
+        int | None, typer.Option(help="Camera width = height override, px (shipped: 256).")
+    ] = None,
+    plot_seed: Annotated[
+        int | None, typer.Option(help="The scene of the per-step plots (default: the first).")
+    ] = None,
+    episode_timeout_s: Annotated[
+        float, typer.Option(help="Wall-time limit of one episode, s.")
+    ] = 1200.0,
+    allow_training_seeds: Annotated[
+        bool,
+        typer.Option(
+            "--allow-training-seeds", help="Accept seeds below 1,000,000 (training rooms)."
+        ),
+    ] = False,
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the plots.")] = False,
+) -> None:
+    """Fly every method on the same door scenes (each episode in its own process with its
+    own embedded SITL) and write table.md, results.json and plots/ to --out. Rerun the
+    same command to resume: finished episodes are kept."""
+    from evaluation.door import SHIPPED_DOOR_MISSION, EvalConfig, run_eval
+    from evaluation.methods import parse_methods
+    from evaluation.report import write_results
+    from evaluation.seeds import parse_seeds, training_seeds
+
+    try:
+        seed_list = parse_seeds(seeds)
+        method_list = parse_methods(methods)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    low = training_seeds(seed_list)
+    if low and not allow_training_seeds:
+        raise typer.BadParameter(
+            f"--seeds: {len(low)} seed(s) below 1000000 (e.g. {low[0]}) are training rooms; "
+            "evaluate on held-out seeds >= 1000000 or pass --allow-training-seeds"
+        )
+    base = mission or SHIPPED_DOOR_MISSION
+    if not base.is_file():
+        raise typer.BadParameter(f"--mission: no such file {str(base)!r}")
+    if size is not None and not 32 <= size <= 1024:
+        raise typer.BadParameter(f"--size: must be in [32, 1024], got {size}")
+    cfg = EvalConfig(
+        seeds=seed_list,
+        methods=method_list,
+        out=out,
+        mission=base,
+        size=size,
+        jobs=jobs,
+        episode_timeout_s=episode_timeout_s,
+    )
+    try:
+        records = run_eval(cfg, progress=typer.echo)
+    except ValueError as e:
+        typer.secho(str(e), fg="red", err=True)
+        raise typer.Exit(2) from None
+    specs = {m.key: m.spec for m in method_list}
+    write_results(out, records, specs, seed_list, plot_seed=plot_seed, plots=not no_plots)
+    typer.echo((out / "table.md").read_text(encoding="utf-8"))
+    typer.echo(f"results: {out / 'table.md'}, {out / 'results.json'}, {out / 'plots'}")

@@ -1,0 +1,174 @@
+"""One evaluation episode: a mission flown in its own process, and its record.
+
+The record (``OUT/episodes/<method>/<seed>.json``, written atomically once the episode
+is over) is what the tables and plots are made from, so an interrupted evaluation
+resumes by skipping the records that exist. A crash, a timeout or a bad exit is a
+failure with its error, never a lost episode.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: What an episode's wall time may reach before it is killed and recorded as a failure.
+DEFAULT_EPISODE_TIMEOUT_S = 1200.0
+_CLI = "from i2s_flight.cli import main; main()"
+
+
+@dataclass
+class EpisodeRecord:
+    method: str  # Method.key
+    seed: int
+    success: bool
+    outcome: str  # crossed, collision, out_of_bounds, timeout, crashed, failed, ...
+    exit_code: int | None
+    time_to_cross_s: float | None = None  # sim time from the start to the door plane
+    subgoals: int | None = None
+    error: str = ""
+    wall_s: float = 0.0
+    run_dir: str = ""
+    pe_per_step: list[float] = field(default_factory=list)
+    speed_m_s: list[float] = field(default_factory=list)
+    rot_speed_rad_s: list[float] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> EpisodeRecord:
+        return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
+
+
+def record_path(out: Path, method_key: str, seed: int) -> Path:
+    return out / "episodes" / method_key / f"{seed}.json"
+
+
+def write_record(out: Path, rec: EpisodeRecord) -> Path:
+    path = record_path(out, rec.method, rec.seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(rec.to_json(), indent=1) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
+def read_record(path: Path) -> EpisodeRecord | None:
+    """A finished episode's record; None if it is missing or unreadable (redo it)."""
+    try:
+        return EpisodeRecord.from_json(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, ValueError, TypeError, KeyError):
+        return None
+
+
+def _servo_series(flight_log: Path) -> tuple[list[float], list[float], list[float]]:
+    pe, v, w = [], [], []
+    try:
+        with open(flight_log, encoding="utf-8") as f:
+            for line in f:
+                if '"kind":"servo"' not in line:
+                    continue
+                try:
+                    d = json.loads(line)
+                except ValueError:
+                    continue  # a torn last line of a killed flight
+                pe.append(float(d.get("photometric_error", float("nan"))))
+                v.append(float(d.get("speed_m_s", float("nan"))))
+                w.append(float(d.get("rot_speed_rad_s", float("nan"))))
+    except OSError:
+        pass
+    return pe, v, w
+
+
+def _record_from_run(
+    method_key: str, seed: int, run_dir: Path | None, code: int | None, error: str, wall_s: float
+) -> EpisodeRecord:
+    summary: dict[str, Any] = {}
+    if run_dir is not None:
+        try:
+            summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            summary = {}
+    sitl = summary.get("sitl") or {}
+    outcome = str(summary.get("outcome") or "crashed")
+    if error.startswith("timeout"):
+        outcome = "timeout"
+    success = code == 0 and outcome == "crossed"
+    if not success and outcome in ("running", "unknown"):
+        outcome = "failed"  # the mission ended before the simulator judged the flight
+    subgoals = None
+    for step in (summary.get("report") or {}).get("steps", []):
+        if step.get("skill") == "imagine_servo":
+            subgoals = (step.get("data") or {}).get("subgoals")
+    if not error and not success:
+        error = str(summary.get("failure") or (summary.get("report") or {}).get("failure") or "")
+    pe, v, w = _servo_series(run_dir / "flight.jsonl") if run_dir else ([], [], [])
+    return EpisodeRecord(
+        method=method_key,
+        seed=seed,
+        success=success,
+        outcome=outcome,
+        exit_code=code,
+        time_to_cross_s=float(sitl["t_s"]) if success and "t_s" in sitl else None,
+        subgoals=int(subgoals) if isinstance(subgoals, (int, float)) else None,
+        error=error,
+        wall_s=round(wall_s, 1),
+        run_dir=str(run_dir or ""),
+        pe_per_step=pe,
+        speed_m_s=v,
+        rot_speed_rad_s=w,
+    )
+
+
+def run_episode(
+    mission_path: Path,
+    method_key: str,
+    seed: int,
+    out: Path,
+    timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S,
+) -> EpisodeRecord:
+    """Fly ``mission_path`` on ``seed`` with ``i2s-flight mission`` in a child process."""
+    runs = out / "runs" / method_key / str(seed)
+    runs.mkdir(parents=True, exist_ok=True)
+    log_path = runs / "mission.log"
+    env = dict(os.environ)
+    env.setdefault("OMP_NUM_THREADS", "1")  # parallel episodes share the cores
+    cmd = [sys.executable, "-c", _CLI, "mission", str(mission_path), "--seed", str(seed)]
+    cmd += ["--out", str(runs), "--no-live", "--no-plots"]
+    t0 = time.monotonic()
+    code: int | None = None
+    error = ""
+    with open(log_path, "w", encoding="utf-8") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+        try:
+            code = proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            error = f"timeout: no result within {timeout_s:.0f} s (wall)"
+        except BaseException:
+            proc.kill()
+            proc.wait()
+            raise
+    wall_s = time.monotonic() - t0
+    run_dirs = sorted(p for p in runs.iterdir() if p.is_dir())
+    run_dir = run_dirs[-1] if run_dirs else None
+    if not error and code not in (0, 1):
+        error = f"exit {code}: " + _tail(log_path)
+    elif not error and (run_dir is None or not (run_dir / "summary.json").is_file()):
+        error = f"no flight summary written (exit {code}): " + _tail(log_path)
+    return _record_from_run(method_key, seed, run_dir, code, error, wall_s)
+
+
+def _tail(path: Path, n_chars: int = 600) -> str:
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return ""
+    return " ".join(text[-n_chars:].split())

@@ -1,0 +1,94 @@
+"""Seeds, methods, statistics and the table: the pure parts of the evaluation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from evaluation.door import method_mission
+from evaluation.episodes import EpisodeRecord, read_record, record_path, write_record
+from evaluation.methods import parse_methods
+from evaluation.report import markdown_table, summarise
+from evaluation.seeds import parse_seeds, training_seeds
+from evaluation.stats import wilson_interval
+
+
+def test_seed_ranges_and_lists() -> None:
+    assert parse_seeds("1000000-1000003") == [1000000, 1000001, 1000002, 1000003]
+    assert parse_seeds("5, 1-3,2") == [5, 1, 2, 3]
+    assert training_seeds([3, 1000000]) == [3]
+    for bad in ("", "a-b", "5-3", "1,,2", "-4"):
+        with pytest.raises(ValueError, match="--seeds"):
+            parse_seeds(bad)
+
+
+def test_methods_by_name(tmp_path: Path) -> None:
+    (tmp_path / "m1" / "model").mkdir(parents=True)
+    ms = parse_methods(f"oracle,rtvs-final,cam-axis,ip2p:{tmp_path / 'm1' / 'model'}")
+    assert [m.key for m in ms] == ["oracle", "rtvs-final", "cam-axis", "ip2p-m1"]
+    assert ms[2].foresight == "final-image" and ms[2].controller == "cam-axis"
+    assert ms[3].foresight_options["model_dir"] == str((tmp_path / "m1" / "model").resolve())
+    with pytest.raises(ValueError, match="unknown method 'nope'; known: oracle"):
+        parse_methods("oracle,nope")
+    with pytest.raises(ValueError, match="no such folder"):
+        parse_methods(f"ip2p:{tmp_path / 'missing'}")
+    with pytest.raises(ValueError, match="given twice"):
+        parse_methods("oracle,oracle")
+
+
+def test_wilson_interval() -> None:
+    lo, hi = wilson_interval(50, 50)
+    assert hi == pytest.approx(1.0) and 0.92 < lo < 0.94  # 50/50: [0.929, 1]
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and 0.27 < hi < 0.28
+    lo, hi = wilson_interval(5, 10)
+    assert lo < 0.5 < hi and abs((0.5 - lo) - (hi - 0.5)) < 1e-9
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+
+
+def test_method_mission_swaps_foresight_and_controller() -> None:
+    base = {
+        "name": "door_cross",
+        "foresight": {"backend": "oracle", "options": {}},
+        "camera": {"width": 256, "height": 256},
+        "steps": [
+            {"skill": "takeoff", "alt_m": 1.2},
+            {"skill": "imagine_servo", "controller": "rtvs"},
+        ],
+    }
+    (m,) = parse_methods("cam-axis")
+    data = method_mission(base, m, 128)
+    assert data["foresight"]["backend"] == "final-image"
+    assert data["steps"][1]["controller"] == "cam-axis"
+    assert data["camera"]["width"] == data["camera"]["height"] == 128
+    assert base["camera"]["width"] == 256  # the base is untouched
+    with pytest.raises(ValueError, match="no imagine_servo"):
+        method_mission({"steps": [{"skill": "land"}]}, m, None)
+
+
+def _rec(method: str, seed: int, ok: bool, outcome: str, t: float | None = None) -> EpisodeRecord:
+    return EpisodeRecord(method, seed, ok, outcome, 0 if ok else 1, time_to_cross_s=t, subgoals=4)
+
+
+def test_summary_and_table(tmp_path: Path) -> None:
+    recs = [
+        _rec("oracle", 1, True, "crossed", 40.0),
+        _rec("oracle", 2, True, "crossed", 50.0),
+        _rec("cam-axis", 1, False, "collision"),
+        _rec("cam-axis", 2, False, "crashed"),
+    ]
+    rows = summarise(recs, {"oracle": "oracle", "cam-axis": "cam-axis"})
+    assert [(r.method, r.successes, r.collisions, r.crashed) for r in rows] == [
+        ("oracle", 2, 0, 0),
+        ("cam-axis", 0, 1, 1),
+    ]
+    assert rows[0].mean_time_to_cross_s == 45.0
+    table = markdown_table(rows, [1, 2])
+    assert "| oracle | 2/2 (100%) |" in table and "| cam-axis | 0/2 (0%) |" in table
+    # Records round-trip through their files; a torn file reads as missing (redo).
+    write_record(tmp_path, recs[0])
+    assert read_record(record_path(tmp_path, "oracle", 1)) == recs[0]
+    record_path(tmp_path, "oracle", 2).write_text("{not json")
+    assert read_record(record_path(tmp_path, "oracle", 2)) is None
