@@ -86,3 +86,23 @@ def eval_door(
     write_results(out, records, specs, seed_list, plot_seed=plot_seed, plots=not no_plots)
     typer.echo((out / "table.md").read_text(encoding="utf-8"))
     typer.echo(f"results: {out / 'table.md'}, {out / 'results.json'}, {out / 'plots'}")
+
+
+@eval_app.command("doc")
+def eval_doc(
+    folders: Annotated[list[Path], typer.Argument(help="Results folders of i2s-flight eval.")],
+    to: Annotated[Path, typer.Option(help="The page to write.")] = Path("docs/results.md"),
+    notes: Annotated[
+        Path | None, typer.Option(help="A Markdown file whose text goes under the title.")
+    ] = None,
+) -> None:
+    """Write docs/results.md (tables, commands, plots) from results folders."""
+    from evaluation.results_doc import write_results_doc
+
+    try:
+        text = notes.read_text(encoding="utf-8") if notes else ""
+        page = write_results_doc(folders, to, text)
+    except (ValueError, OSError) as e:
+        typer.secho(str(e), fg="red", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"wrote {page}")
