@@ -186,6 +186,41 @@ def dataset_door(
     )
 
 
+@dataset_app.command("reach")
+def dataset_reach(
+    out: Annotated[Path, typer.Option(help="Dataset folder (new, or one to resume).")],
+    task: Annotated[str, typer.Option(help="Reach task name, or 'all' (in turn).")] = "all",
+    episodes: Annotated[int, typer.Option(help="Sequences to render.")] = 500,
+    frames: Annotated[int, typer.Option(help="Frames per sequence.")] = 9,
+    size: Annotated[int, typer.Option(help="Image width = height, px.")] = 128,
+    seed: Annotated[
+        int | None, typer.Option(help="World seed of episode 0 (default 0; eval: 1000000).")
+    ] = None,
+    split: Annotated[
+        str, typer.Option(help="train (seeds < 1000000) or eval (seeds >= 1000000).")
+    ] = "train",
+) -> None:
+    """Render xArm reach sequences, wrist + overhead views (docs/datasets.md); rerun to resume."""
+    from i2s_flight.datasets import DatasetError
+    from i2s_flight.datasets.reach import ReachDatasetConfig, generate_reach_dataset
+
+    try:
+        config = ReachDatasetConfig(
+            task=task, episodes=episodes, frames=frames, size=size, seed=seed, split=split
+        )
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    try:
+        report = generate_reach_dataset(out, config)
+    except DatasetError as e:
+        typer.echo(str(e), err=True)
+        raise typer.Exit(2) from None
+    typer.echo(
+        f"{out}: {len(report.generated)} episodes rendered, {len(report.skipped)} already there, "
+        f"{report.seconds:.1f} s; complete: {report.complete}"
+    )
+
+
 @dataset_app.command("check")
 def dataset_check(
     path: Annotated[Path, typer.Argument(help="Dataset folder.")],
@@ -389,6 +424,84 @@ def train_foresight(
         f"{report.seconds:.0f} s on {report.device} ({report.precision}){last}; "
         f"model: {report.model_dir}"
     )
+
+
+agent_app = typer.Typer(
+    help="Robot agents: run an arm (simulated or real) on Zenoh for the core to drive.",
+    no_args_is_help=True,
+)
+app.add_typer(agent_app, name="agent")
+
+
+@agent_app.command("xarm")
+def agent_xarm(
+    sim: Annotated[bool, typer.Option("--sim", help="The PyBullet xArm6 (XArmSim).")] = False,
+    ip: Annotated[
+        str | None, typer.Option(help="A real xArm controller's address (xarm-python-sdk).")
+    ] = None,
+    task: Annotated[str, typer.Option(help="Sim: the first episode's reach task.")] = "red_cube",
+    seed: Annotated[int, typer.Option(help="Sim: the first episode's world seed.")] = 0,
+    size: Annotated[int, typer.Option(help="Image width = height, px.")] = 128,
+    listen: Annotated[
+        list[str] | None,
+        typer.Option(help="Zenoh endpoint to listen on, repeatable (default tcp/127.0.0.1:7460)."),
+    ] = None,
+    connect: Annotated[
+        list[str] | None, typer.Option(help="Zenoh endpoint to connect to, repeatable.")
+    ] = None,
+    clock: Annotated[
+        str | None,
+        typer.Option(help="lockstep (sim default: waits for the core's acks) or realtime."),
+    ] = None,
+    robot: Annotated[
+        str, typer.Option(help="Robot name in the Zenoh keys i2s/<robot>/...")
+    ] = "xarm",
+    rate: Annotated[float, typer.Option(help="Agent ticks per second (agent clock).")] = 30.0,
+    max_linear: Annotated[float, typer.Option(help="Wrist-camera speed limit, m/s.")] = 0.15,
+    max_angular: Annotated[float, typer.Option(help="Wrist-camera turn-rate limit, rad/s.")] = 0.5,
+    workspace: Annotated[
+        str | None,
+        typer.Option(help="Wrist-camera box in the base frame, m: xmin,ymin,zmin,xmax,ymax,zmax."),
+    ] = None,
+    cmd_timeout: Annotated[
+        float, typer.Option(help="Stop when no valid twist came for this long, s.")
+    ] = 0.3,
+    overhead_every: Annotated[
+        int, typer.Option(help="Publish the overhead frame every N ticks.")
+    ] = 1,
+    wrist_camera: Annotated[
+        str, typer.Option(help="Real arm: the wrist camera (V4L2 index, URL, pipeline).")
+    ] = "0",
+    overhead_camera: Annotated[
+        str | None, typer.Option(help="Real arm: an overhead camera (none by default).")
+    ] = None,
+    camera_vfov: Annotated[
+        float, typer.Option(help="Real arm: cameras' vertical field of view, deg.")
+    ] = 60.0,
+    tool_cam: Annotated[
+        str | None,
+        typer.Option(help="Real arm: T_tool_cam as x,y,z,roll,pitch,yaw (m, deg; hand-eye)."),
+    ] = None,
+    gripper: Annotated[bool, typer.Option(help="Real arm: drive the xArm Gripper.")] = False,
+    parent_pid: Annotated[
+        int | None, typer.Option(help="Stop when this process is gone (embedded use).")
+    ] = None,
+) -> None:
+    """Run an xArm agent: cameras, state and judge out; twists, gripper and acks in."""
+    from manipulation.agent_runner import options_from_cli, run_agent
+
+    try:
+        opts = options_from_cli(
+            sim=sim, ip=ip, task=task, seed=seed, size=size, listen=listen or [],
+            connect=connect or [], clock=clock, robot=robot, rate_hz=rate,
+            max_linear=max_linear, max_angular=max_angular, workspace=workspace,
+            cmd_timeout=cmd_timeout, overhead_every=overhead_every,
+            wrist_camera=wrist_camera, overhead_camera=overhead_camera,
+            camera_vfov=camera_vfov, tool_cam=tool_cam, gripper=gripper, parent_pid=parent_pid,
+        )  # fmt: skip
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    raise typer.Exit(run_agent(opts))
 
 
 def _camera_args(size: str, rate_hz: float, pitch_up_deg: float) -> dict[str, float]:

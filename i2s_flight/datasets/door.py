@@ -507,10 +507,14 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 
 
 class _progress:
-    """A rich progress bar (or nothing): ``with _progress(on, total, done) as advance``."""
+    """A rich progress bar (or nothing): ``with _progress(on, total, done) as advance``.
+    ``label``: what is counted (the reach generator reuses it)."""
 
-    def __init__(self, enabled: bool, total: int, completed: int) -> None:
+    def __init__(
+        self, enabled: bool, total: int, completed: int, label: str = "door episodes"
+    ) -> None:
         self.enabled, self.total, self.completed = enabled, total, completed
+        self.label = label
         self._bar: Any = None
 
     def __enter__(self) -> Callable[[], None]:
@@ -526,7 +530,7 @@ class _progress:
         )
 
         self._bar = Progress(
-            TextColumn("door episodes"),
+            TextColumn(self.label),
             BarColumn(),
             MofNCompleteColumn(),
             TimeElapsedColumn(),

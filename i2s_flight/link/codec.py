@@ -12,6 +12,11 @@ Pose (``encode_pose`` / ``decode_pose``; render requests)::
 
     magic "I2SP" | version u8 = 1 | reserved 3 x u8 = 0 | parent str8 | child str8 | p_m 3 x f64 | q_wxyz 4 x f64
 
+Twist (``encode_twist`` / ``decode_twist``; arm velocity commands, 72 bytes)::
+
+    magic "I2ST" | version u8 = 1 | frame u8 (0 camera, 1 tool, 2 base) | reserved u16 = 0
+    seq u64 | stamp_s f64 | v_m_s 3 x f64 | w_rad_s 3 x f64
+
 ``str8`` is a u8 length and that many ASCII bytes matching ``[A-Za-z0-9_-]+``.
 A payload must have exactly the length its header implies. Decoding anything else
 raises :class:`PayloadError`, whose message names the field, the bad value and what
@@ -24,6 +29,7 @@ import json
 import math
 import re
 import struct
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -32,6 +38,7 @@ from i2s_flight.types import Frame, Intrinsics, Pose
 
 FRAME_MAGIC = b"I2SF"
 POSE_MAGIC = b"I2SP"
+TWIST_MAGIC = b"I2ST"
 VERSION = 1
 MAX_DIMENSION = 4096
 MAX_JSON_BYTES = 1 << 20
@@ -291,3 +298,87 @@ def decode_json(data: bytes | bytearray | memoryview, expect: type | None = dict
             f"json: expected a top-level {expect.__name__}, got {type(obj).__name__}"
         )
     return obj
+
+
+# ---------------------------------------------------------------------------- twists
+
+#: Wire codes of the frames a twist command may be expressed in (manipulation/arm.py).
+TWIST_WIRE_FRAMES: tuple[str, ...] = ("camera", "tool", "base")
+_TWIST = struct.Struct("<4sBBHQd3d3d")
+
+
+@dataclass(frozen=True)
+class TwistCommand:
+    """A decoded twist command: linear ``v_m_s`` and angular ``w_rad_s`` in ``frame``
+    (one of :data:`TWIST_WIRE_FRAMES`), the sender's sequence number and stamp (its clock)."""
+
+    v_m_s: np.ndarray
+    w_rad_s: np.ndarray
+    frame: str = "camera"
+    seq: int = 0
+    stamp_s: float = 0.0
+
+    def as_vector(self) -> np.ndarray:
+        """``[vx vy vz wx wy wz]`` (m/s, rad/s)."""
+        return np.concatenate([self.v_m_s, self.w_rad_s])
+
+
+def _twist_values(field: str, values: Any) -> list[float]:
+    try:
+        arr = np.asarray(values, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise PayloadError(f"{field}: expected 3 numbers, got {values!r}") from None
+    for i, x in enumerate(arr):
+        _finite(f"{field}[{i}]", float(x))
+    return [float(x) for x in arr]
+
+
+def encode_twist(
+    v_m_s: Any, w_rad_s: Any, *, seq: int, stamp_s: float, frame: str = "camera"
+) -> bytes:
+    """Serialise a twist command (``v_m_s``, ``w_rad_s``: 3 finite numbers each)."""
+    if frame not in TWIST_WIRE_FRAMES:
+        raise PayloadError(f"twist.frame: expected one of {TWIST_WIRE_FRAMES}, got {frame!r}")
+    if isinstance(seq, bool) or not isinstance(seq, (int, np.integer)) or not 0 <= seq < 2**64:
+        raise PayloadError(f"twist.seq: expected an integer in 0..2^64-1, got {seq!r}")
+    try:
+        stamp = _finite("twist.stamp_s", float(stamp_s))
+    except (TypeError, ValueError) as e:
+        if isinstance(e, PayloadError):
+            raise
+        raise PayloadError(f"twist.stamp_s: expected a number, got {stamp_s!r}") from None
+    v = _twist_values("twist.v_m_s", v_m_s)
+    w = _twist_values("twist.w_rad_s", w_rad_s)
+    return _TWIST.pack(
+        TWIST_MAGIC, VERSION, TWIST_WIRE_FRAMES.index(frame), 0, int(seq), stamp, *v, *w
+    )
+
+
+def decode_twist(data: bytes | bytearray | memoryview) -> TwistCommand:
+    """Inverse of :func:`encode_twist`; raises :class:`PayloadError` on any bad input."""
+    data = _bytes(data, "twist")
+    if len(data) != _TWIST.size:
+        raise PayloadError(
+            f"twist: expected exactly {_TWIST.size} bytes, got {len(data)} ({_preview(data)})"
+        )
+    magic, version, frame, reserved, seq, stamp_s, *vals = _TWIST.unpack(data)
+    if magic != TWIST_MAGIC:
+        raise PayloadError(f"twist.magic: expected {TWIST_MAGIC!r}, got {magic!r}")
+    if version != VERSION:
+        raise PayloadError(f"twist.version: expected {VERSION}, got {version}")
+    if frame >= len(TWIST_WIRE_FRAMES):
+        raise PayloadError(
+            f"twist.frame: expected 0..{len(TWIST_WIRE_FRAMES) - 1} {TWIST_WIRE_FRAMES}, got {frame}"
+        )
+    if reserved != 0:
+        raise PayloadError(f"twist.reserved: expected 0, got {reserved}")
+    _finite("twist.stamp_s", stamp_s)
+    v = _twist_values("twist.v_m_s", vals[:3])
+    w = _twist_values("twist.w_rad_s", vals[3:])
+    return TwistCommand(
+        v_m_s=np.array(v),
+        w_rad_s=np.array(w),
+        frame=TWIST_WIRE_FRAMES[frame],
+        seq=int(seq),
+        stamp_s=float(stamp_s),
+    )

@@ -48,4 +48,23 @@ def twist_cmd(robot: str) -> str:
     return f"i2s/{_check('robot', robot)}/cmd/twist"
 
 
+def arm_state(robot: str) -> str:
+    """The arm agent's state JSON (joints, tool and wrist-camera poses, safety)."""
+    return f"i2s/{_check('robot', robot)}/state"
+
+
+def gripper_cmd(robot: str) -> str:
+    return f"i2s/{_check('robot', robot)}/cmd/gripper"
+
+
+def robot_all(robot: str) -> str:
+    """Every key of one robot (a wildcard: for one subscriber that keeps their order)."""
+    return f"i2s/{_check('robot', robot)}/**"
+
+
+def reset(robot: str) -> str:
+    """Queryable: start a new episode (JSON ``{task, seed}`` in, world JSON out; sim only)."""
+    return f"i2s/{_check('robot', robot)}/reset"
+
+
 FORESIGHT_IMAGINE = "i2s/foresight/imagine"

@@ -15,9 +15,11 @@ from i2s_flight.link.codec import (
     decode_frame,
     decode_json,
     decode_pose,
+    decode_twist,
     encode_frame,
     encode_json,
     encode_pose,
+    encode_twist,
 )
 from i2s_flight.types import Frame, Intrinsics, Pose
 
@@ -191,7 +193,7 @@ def test_json_helpers():
         encode_json({"x": float("nan")})
 
 
-DECODERS = (decode_frame, decode_pose, decode_json)
+DECODERS = (decode_frame, decode_pose, decode_json, decode_twist)
 
 
 def _only_payload_errors(data: bytes) -> None:
@@ -227,3 +229,84 @@ def test_mutated_valid_payloads_raise_only_payload_errors(valid, flips, cut):
         data[at % len(data)] = value
     data = data[: max(1, cut % (len(data) + 1))]
     _only_payload_errors(bytes(data))
+
+
+# ---------------------------------------------------------------------------- twists
+
+VALID_TWIST = encode_twist([0.1, -0.2, 0.3], [0.01, 0.02, -0.03], seq=9, stamp_s=4.25)
+
+
+@pytest.mark.parametrize("frame", ["camera", "tool", "base"])
+def test_twist_round_trip(frame):
+    data = encode_twist([1.5, -2.0, 0.0], [0.1, 0.2, 0.3], seq=2**64 - 1, stamp_s=-3.5, frame=frame)
+    assert len(data) == 72
+    t = decode_twist(data)
+    assert (t.frame, t.seq, t.stamp_s) == (frame, 2**64 - 1, -3.5)
+    np.testing.assert_array_equal(t.as_vector(), [1.5, -2.0, 0.0, 0.1, 0.2, 0.3])
+
+
+def test_twist_layout_is_the_documented_one():
+    magic, version, frame, reserved, seq, stamp, *vals = struct.unpack("<4sBBHQd6d", VALID_TWIST)
+    assert (magic, version, frame, reserved, seq, stamp) == (b"I2ST", 1, 0, 0, 9, 4.25)
+    assert vals == [0.1, -0.2, 0.3, 0.01, 0.02, -0.03]
+
+
+def _twist(**over):
+    fields = dict(magic=b"I2ST", version=1, frame=0, reserved=0, seq=1, stamp=0.0)
+    fields.update({k: v for k, v in over.items() if k != "vals"})
+    vals = over.get("vals", [0.0] * 6)
+    return struct.pack("<4sBBHQd6d", *fields.values(), *vals)
+
+
+@pytest.mark.parametrize(
+    "data,match",
+    [
+        (b"", r"twist: expected exactly 72 bytes, got 0"),
+        (VALID_TWIST[:-1], r"twist: expected exactly 72 bytes, got 71"),
+        (VALID_TWIST + b"\0", r"twist: expected exactly 72 bytes, got 73"),
+        (_twist(magic=b"I2SF"), r"twist.magic: expected b'I2ST', got b'I2SF'"),
+        (_twist(version=2), r"twist.version: expected 1, got 2"),
+        (_twist(frame=3), r"twist.frame: expected 0..2 .*, got 3"),
+        (_twist(reserved=7), r"twist.reserved: expected 0, got 7"),
+        (_twist(stamp=float("inf")), r"twist.stamp_s: must be finite, got inf"),
+        (_twist(vals=[0, float("nan"), 0, 0, 0, 0]), r"twist.v_m_s\[1\]: must be finite, got nan"),
+        (_twist(vals=[0, 0, 0, 0, 0, -float("inf")]), r"twist.w_rad_s\[2\]: must be finite"),
+    ],
+)
+def test_bad_twists_say_what_is_wrong(data, match):
+    with pytest.raises(PayloadError, match=match):
+        decode_twist(data)
+
+
+def test_twist_encoding_refuses_what_it_could_not_decode():
+    with pytest.raises(PayloadError, match=r"twist.frame: expected one of .*, got 'ned'"):
+        encode_twist([0, 0, 0], [0, 0, 0], seq=0, stamp_s=0.0, frame="ned")
+    with pytest.raises(PayloadError, match=r"twist.seq: expected an integer in 0..2\^64-1, got -1"):
+        encode_twist([0, 0, 0], [0, 0, 0], seq=-1, stamp_s=0.0)
+    with pytest.raises(PayloadError, match=r"twist.v_m_s\[0\]: must be finite, got nan"):
+        encode_twist([float("nan"), 0, 0], [0, 0, 0], seq=0, stamp_s=0.0)
+    with pytest.raises(PayloadError, match=r"twist.w_rad_s: expected 3 numbers, got \[1, 2\]"):
+        encode_twist([0, 0, 0], [1, 2], seq=0, stamp_s=0.0)
+    with pytest.raises(PayloadError, match=r"twist.stamp_s: expected a number, got 'now'"):
+        encode_twist([0, 0, 0], [0, 0, 0], seq=0, stamp_s="now")  # type: ignore[arg-type]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.binary(min_size=0, max_size=100), st.sampled_from([b"", b"I2ST", b"I2ST\x01\x00\x00\x00"])
+)
+def test_random_twists_raise_only_payload_errors(rest, prefix):
+    with contextlib.suppress(PayloadError):
+        t = decode_twist(prefix + rest)
+        assert np.all(np.isfinite(t.as_vector()))  # whatever decodes is usable as is
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 71), st.integers(0, 255)), min_size=1, max_size=4))
+def test_mutated_twists_raise_only_payload_errors(flips):
+    data = bytearray(VALID_TWIST)
+    for at, value in flips:
+        data[at] = value
+    with contextlib.suppress(PayloadError):
+        t = decode_twist(bytes(data))
+        assert np.all(np.isfinite(t.as_vector())) and t.frame in ("camera", "tool", "base")
