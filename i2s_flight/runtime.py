@@ -48,6 +48,13 @@ T = TypeVar("T")
 class RuntimeConfig:
     setpoint_rate_hz: float = 20.0
     camera_stale_s: float = 0.5
+    # "wall": frame age on the wall clock. "sim": on the autopilot's clock, for lockstep
+    # simulators: they advance only as frames are acknowledged, so a starved CPU stalls
+    # the camera and the vehicle together and the wall clock would cry wolf; a camera
+    # that stops while the simulation runs on still ages in sim time. A wall backstop
+    # catches a simulator that froze altogether.
+    camera_stale_clock: str = "wall"
+    camera_stale_backstop_s: float = 10.0
     heartbeat_lost_s: float = 1.5
     command_max_age_s: float = 0.5  # a command not refreshed for this long is replaced by hold
     telemetry_max_age_s: float = 1.0  # older telemetry: the governor holds ("stale")
@@ -59,8 +66,13 @@ class RuntimeConfig:
             raise ValueError(
                 f"RuntimeConfig.setpoint_rate_hz: expected 1..50 Hz, got {self.setpoint_rate_hz}"
             )
+        if self.camera_stale_clock not in ("wall", "sim"):
+            raise ValueError(
+                f"RuntimeConfig.camera_stale_clock: expected wall or sim, got {self.camera_stale_clock!r}"
+            )
         for name in (
             "camera_stale_s",
+            "camera_stale_backstop_s",
             "heartbeat_lost_s",
             "command_max_age_s",
             "telemetry_max_age_s",
@@ -176,11 +188,18 @@ class FlightRuntime:
         Raises CameraTimeout when none comes within ``timeout_s`` (default: the stale limit).
         Call :meth:`frame_done` once the frame is handled (lockstep sims wait for it).
         """
-        timeout = self.config.camera_stale_s if timeout_s is None else timeout_s
+        sim_clock = self.config.camera_stale_clock == "sim"
+        if timeout_s is None:
+            timeout_s = (
+                self.config.camera_stale_backstop_s if sim_clock else self.config.camera_stale_s
+            )
+        timeout = timeout_s
 
         def ready() -> bool:
             f = self._frame
-            return f is not None and f.index > after_index and not self.camera_fault
+            fresh = f is not None and f.index > after_index and not self.camera_fault
+            # On the sim clock the wall wait is only a backstop: the watchdog's fault ends it.
+            return fresh or (sim_clock and self.camera_fault)
 
         async with self._frame_cond:
             try:
@@ -189,6 +208,10 @@ class FlightRuntime:
                 raise CameraTimeout(
                     f"no new frame after index {after_index} within {timeout:.2f} s"
                 ) from None
+            if self.camera_fault:
+                raise CameraTimeout(
+                    f"no new frame after index {after_index}: camera stale on the sim clock"
+                )
             assert self._frame is not None
             return self._frame
 
@@ -359,17 +382,37 @@ class FlightRuntime:
                 self.abort(str(f))
                 raise f
             if self.camera is not None:
-                stale = self.camera.age_s() > cfg.camera_stale_s
+                stale, age_text = self._camera_stale()
                 if stale and not self.camera_fault and self._offboard:
                     self.camera_fault = True
                     self.hold("camera_stale")
-                    self.fault(
-                        "camera_stale",
-                        f"no frame for {self.camera.age_s():.2f} s (limit {cfg.camera_stale_s} s)",
-                    )
+                    self.fault("camera_stale", age_text)
+                    async with self._frame_cond:
+                        self._frame_cond.notify_all()  # waiters on the sim clock give up now
                 elif not stale and self.camera_fault:
                     self.camera_fault = False
                     self._event("camera back")
+
+    def _camera_stale(self) -> tuple[bool, str]:
+        """(stale?, why) on the configured clock (see RuntimeConfig.camera_stale_clock)."""
+        assert self.camera is not None
+        cfg = self.config
+        wall_age = self.camera.age_s()
+        if cfg.camera_stale_clock == "sim":
+            if wall_age > cfg.camera_stale_backstop_s:
+                return (
+                    True,
+                    f"no frame for {wall_age:.2f} s of wall time (backstop {cfg.camera_stale_backstop_s} s)",
+                )
+            f = self._frame
+            if f is not None:
+                sim_age = self.now() - f.stamp_s
+                return sim_age > cfg.camera_stale_s, (
+                    f"no frame for {sim_age:.2f} s of sim time (limit {cfg.camera_stale_s} s)"
+                )
+        return wall_age > cfg.camera_stale_s, (
+            f"no frame for {wall_age:.2f} s (limit {cfg.camera_stale_s} s)"
+        )
 
     async def run(self, main: Callable[[FlightRuntime], Awaitable[T]]) -> T:
         """Run ``main(self)`` with the stream and the watchdog beside it."""

@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_LINK_LOST = 0, 1, 2, 3
 SITL_CONNECTION = "sitl"
-LOCKSTEP_CAMERA_STALE_S = 1.0
+LOCKSTEP_CAMERA_STALE_S = 0.5  # of sim time (RuntimeConfig.camera_stale_clock)
 
 
 @dataclass
@@ -264,9 +264,9 @@ async def _fly_async(
         await camera.start()
         foresight = build_foresight(mission, env, opts.foresight)
         # In lockstep the simulator pauses for the app, so frames arrive as fast as both
-        # sides manage together: the wall-clock staleness limit is relaxed there only.
+        # sides manage together: camera staleness is judged on the sim clock there.
         runtime_cfg = (
-            RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S)
+            RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S, camera_stale_clock="sim")
             if env.lockstep
             else RuntimeConfig()
         )

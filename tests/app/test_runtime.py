@@ -318,3 +318,44 @@ async def test_a_camera_that_ends_leaves_the_loop_running(
 def test_runtime_config_refuses_bad_values_naming_the_field(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=f"RuntimeConfig.{field}"):
         RuntimeConfig(**{field: value})
+
+
+class _Clock:
+    """The two clocks the staleness check reads: the autopilot's and the camera's wall age."""
+
+    def __init__(self) -> None:
+        self.sim_s = 0.0
+        self.wall_age_s = 0.0
+
+    def telemetry(self) -> Any:
+        from types import SimpleNamespace
+
+        return SimpleNamespace(stamp_s=self.sim_s)
+
+    def age_s(self) -> float:
+        return self.wall_age_s
+
+
+def test_lockstep_staleness_is_judged_on_the_sim_clock_with_a_wall_backstop() -> None:
+    clock = _Clock()
+    cfg = RuntimeConfig(camera_stale_s=0.5, camera_stale_clock="sim", camera_stale_backstop_s=10.0)
+    rt = FlightRuntime(clock, clock, SafetyLimits(), config=cfg)  # type: ignore[arg-type]
+    K = Intrinsics.from_fov(8, 8, 60.0)
+    rt._frame = Frame(rgb=np.zeros((8, 8, 3), np.uint8), stamp_s=20.0, intrinsics=K, index=7)
+    # A starved CPU: 3 s of wall time without a frame, but the simulation stood still too.
+    clock.sim_s, clock.wall_age_s = 20.1, 3.0
+    assert rt._camera_stale() == (False, "no frame for 0.10 s of sim time (limit 0.5 s)")
+    # The camera stopped while the simulation ran on: stale in sim time.
+    clock.sim_s, clock.wall_age_s = 20.6, 0.2
+    stale, why = rt._camera_stale()
+    assert stale and "0.60 s of sim time" in why
+    # The simulator froze altogether: the wall backstop.
+    clock.sim_s, clock.wall_age_s = 20.1, 10.5
+    stale, why = rt._camera_stale()
+    assert stale and "backstop" in why
+    # The default stays on the wall clock.
+    wall = FlightRuntime(clock, clock, SafetyLimits())  # type: ignore[arg-type]
+    clock.wall_age_s = 0.6
+    assert wall._camera_stale()[0]
+    with pytest.raises(ValueError, match="camera_stale_clock"):
+        RuntimeConfig(camera_stale_clock="gps")
