@@ -42,19 +42,27 @@ def eval_door(
             "--allow-training-seeds", help="Accept seeds below 1,000,000 (training rooms)."
         ),
     ] = False,
+    method_option: Annotated[
+        list[str] | None,
+        typer.Option(help="KIND.KEY=VALUE for every method of a kind, e.g. ip2p.steps=20."),
+    ] = None,
+    reuse: Annotated[
+        list[Path] | None,
+        typer.Option(help="Take finished episodes (same mission, size, method) from this folder."),
+    ] = None,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the plots.")] = False,
 ) -> None:
     """Fly every method on the same door scenes (each episode in its own process with its
     own embedded SITL) and write table.md, results.json and plots/ to --out. Rerun the
     same command to resume: finished episodes are kept."""
     from evaluation.door import SHIPPED_DOOR_MISSION, EvalConfig, run_eval
-    from evaluation.methods import parse_methods
+    from evaluation.methods import apply_method_options, parse_methods
     from evaluation.report import write_results
     from evaluation.seeds import parse_seeds, training_seeds
 
     try:
         seed_list = parse_seeds(seeds)
-        method_list = parse_methods(methods)
+        method_list = apply_method_options(parse_methods(methods), method_option or [])
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     low = training_seeds(seed_list)
@@ -76,6 +84,7 @@ def eval_door(
         size=size,
         jobs=jobs,
         episode_timeout_s=episode_timeout_s,
+        reuse=list(reuse or []),
     )
     try:
         records = run_eval(cfg, progress=typer.echo)

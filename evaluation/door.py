@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,7 @@ class EvalConfig:
     size: int | None = None  # camera width = height override (the shipped mission: 256)
     jobs: int = 1
     episode_timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S
+    reuse: list[Path] = field(default_factory=list)  # results folders to take episodes from
 
     def identity(self) -> dict[str, Any]:
         """What must match for a rerun to resume this folder (seeds may grow)."""
@@ -125,18 +127,46 @@ def write_missions(cfg: EvalConfig) -> dict[str, Path]:
     return paths
 
 
+def _reuse(cfg: EvalConfig) -> int:
+    """Copy finished episodes of the same mission, size and method spec from other folders."""
+    mine = cfg.identity()
+    copied = 0
+    for folder in cfg.reuse:
+        try:
+            theirs = json.loads((folder / "eval.json").read_text(encoding="utf-8"))["identity"]
+        except (OSError, ValueError, KeyError) as e:
+            raise ValueError(f"--reuse {folder}: not a results folder ({e})") from e
+        if any(theirs.get(k) != mine[k] for k in ("task", "mission_text", "size")):
+            raise ValueError(
+                f"--reuse {folder}: another mission or size; its episodes do not apply"
+            )
+        for m in cfg.methods:
+            if theirs.get("methods", {}).get(m.key) != m.spec:
+                continue
+            for s in cfg.seeds:
+                src, dst = record_path(folder, m.key, s), record_path(cfg.out, m.key, s)
+                if read_record(dst) is None and read_record(src) is not None:
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(src, dst)
+                    copied += 1
+    return copied
+
+
 def run_eval(cfg: EvalConfig, progress: Callable[[str], None] = print) -> list[EpisodeRecord]:
     """Fly what is missing and return every record of (methods x seeds), in order."""
     if cfg.jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {cfg.jobs}")
     _check_folder(cfg)
     missions = write_missions(cfg)
+    reused = _reuse(cfg)
     todo = [
         (m, s)
         for s in cfg.seeds
         for m in cfg.methods
         if read_record(record_path(cfg.out, m.key, s)) is None
     ]
+    if reused:
+        progress(f"reused {reused} finished episode(s) from {', '.join(map(str, cfg.reuse))}")
     total = len(cfg.seeds) * len(cfg.methods)
     progress(
         f"eval door: {len(cfg.methods)} methods x {len(cfg.seeds)} seeds = {total} episodes, "

@@ -96,3 +96,40 @@ def parse_methods(text: str) -> list[Method]:
             raise ValueError(f"--methods: {spec!r} given twice (key {m.key!r})")
         out.append(m)
     return out
+
+
+def apply_method_options(methods: list[Method], options: list[str]) -> list[Method]:
+    """``KIND.KEY=VALUE`` items (``ip2p.steps=20``): extra options of every method of that
+    kind, for its foresight backend or its skill; values are YAML scalars. The spec shows
+    them, so tables and resumed folders say what was flown."""
+    import dataclasses
+
+    import yaml
+
+    extra: dict[str, dict[str, Any]] = {}
+    for item in options:
+        name, eq, value = item.partition("=")
+        kind, dot, key = name.partition(".")
+        if not (eq and dot and kind and key):
+            raise ValueError(f"--method-option: expected KIND.KEY=VALUE, got {item!r}")
+        if kind not in METHOD_KINDS:
+            raise ValueError(
+                f"--method-option {item!r}: unknown method {kind!r}; known: {', '.join(METHOD_KINDS)}"
+            )
+        extra.setdefault(kind, {})[key] = yaml.safe_load(value)
+    out = []
+    for m in methods:
+        opts = extra.get(m.spec.partition(":")[0])
+        if not opts:
+            out.append(m)
+            continue
+        shown = ", ".join(f"{k}={v}" for k, v in sorted(opts.items()))
+        if m.skill is not None:
+            m = dataclasses.replace(m, skill_options={**m.skill_options, **opts})
+        else:
+            m = dataclasses.replace(m, foresight_options={**m.foresight_options, **opts})
+        out.append(dataclasses.replace(m, spec=f"{m.spec} ({shown})"))
+    unused = set(extra) - {m.spec.partition(":")[0] for m in methods}
+    if unused:
+        raise ValueError(f"--method-option: no {', '.join(sorted(unused))} method to apply it to")
+    return out

@@ -70,3 +70,24 @@ def test_an_episode_that_overruns_is_killed_and_recorded(tmp_path: Path) -> None
     assert rec is not None and not rec.success and rec.outcome == "timeout"
     assert rec.error.startswith("timeout: no result within 3 s"), rec.error
     assert "| oracle | 0/1 (0%) |" in (out / "table.md").read_text()
+
+
+def test_reuse_takes_finished_episodes_of_the_same_method_from_another_folder(
+    tmp_path: Path,
+) -> None:
+    first, second = tmp_path / "a", tmp_path / "b"
+    args = ["--seeds", "1000000", "--methods", "oracle", "--size", "64"]
+    # Folder a: one finished oracle episode (its eval.json written by a run that timed out).
+    r = _eval(*args, "--out", str(first), "--episode-timeout-s", "1", "--no-plots")
+    assert r.returncode == 0, r.stderr
+    write_record(first, EpisodeRecord("oracle", 1000000, True, "crossed", 0, 44.0, 5))
+    r = _eval(*args, "--out", str(second), "--reuse", str(first), "--no-plots")
+    assert r.returncode == 0, r.stderr
+    assert "reused 1 finished episode" in r.stdout and "0 to fly" in r.stdout
+    assert "| oracle | 1/1 (100%) |" in (second / "table.md").read_text()
+    # Another camera size is another experiment: refused.
+    r = _eval(
+        "--seeds", "1000000", "--methods", "oracle", "--size", "96",
+        "--out", str(tmp_path / "c"), "--reuse", str(first),
+    )  # fmt: skip
+    assert r.returncode == 2 and "another mission or size" in r.stderr

@@ -92,3 +92,22 @@ def test_summary_and_table(tmp_path: Path) -> None:
     assert read_record(record_path(tmp_path, "oracle", 1)) == recs[0]
     record_path(tmp_path, "oracle", 2).write_text("{not json")
     assert read_record(record_path(tmp_path, "oracle", 2)) is None
+
+
+def test_method_options_reach_the_backend_and_show_in_the_spec(tmp_path: Path) -> None:
+    from evaluation.methods import apply_method_options
+
+    (tmp_path / "m" / "model").mkdir(parents=True)
+    ms = parse_methods(f"oracle,ip2p:{tmp_path / 'm' / 'model'}")
+    out = apply_method_options(ms, ["ip2p.steps=20", "ip2p.image_guidance=1.5"])
+    assert out[0] == ms[0]
+    assert out[1].foresight_options["steps"] == 20
+    assert out[1].foresight_options["image_guidance"] == 1.5
+    assert out[1].spec.endswith("(image_guidance=1.5, steps=20)") and out[1].key == ms[1].key
+    for bad, msg in (
+        ("steps=20", "KIND.KEY=VALUE"),
+        ("nope.x=1", "unknown method"),
+        ("cam-axis.x=1", "no cam-axis"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            apply_method_options(ms, [bad])
