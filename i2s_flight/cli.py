@@ -523,8 +523,31 @@ def _add_eval() -> None:
 _add_eval()
 
 
-def main() -> None:
-    app()
+def main(argv: list[str] | None = None) -> None:
+    """The ``i2s-flight`` entry point: run the command, then exit hard.
+
+    Zenoh's Python binding can leave non-daemon callback threads behind after its session
+    is closed, and the interpreter's shutdown waits for them forever: a simulator or agent
+    whose parent is gone would linger. So once the command has finished (its own cleanup
+    done), flush and leave with its exit code without waiting for stray threads.
+    """
+    import logging
+    import os
+    import sys
+
+    try:
+        app(argv)
+        code = 0
+    except SystemExit as e:
+        if e.code is None or isinstance(e.code, int):
+            code = e.code or 0
+        else:
+            print(e.code, file=sys.stderr)
+            code = 1
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":

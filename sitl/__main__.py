@@ -2,7 +2,7 @@
 
 import sys
 
-from i2s_flight.cli import app
+from i2s_flight.cli import main
 
 if __name__ == "__main__":
-    sys.exit(app(["sitl", *sys.argv[1:]]))
+    main(["sitl", *sys.argv[1:]])
