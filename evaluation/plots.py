@@ -30,7 +30,11 @@ def plot_results(
     fig, ax = plt.subplots(figsize=(6, 3.5))
     names = [r.spec for r in rows]
     rates = [r.rate for r in rows]
-    err = [[r.rate - r.ci_low for r in rows], [r.ci_high - r.rate for r in rows]]
+    # max(0, .): at 0/n and n/n the Wilson bound meets the rate up to rounding
+    err = [
+        [max(0.0, r.rate - r.ci_low) for r in rows],
+        [max(0.0, r.ci_high - r.rate) for r in rows],
+    ]
     ax.bar(names, rates, yerr=err, capsize=4, color="#4c72b0")
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("success rate (95% CI)")
