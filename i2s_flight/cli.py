@@ -426,6 +426,47 @@ def train_foresight(
     )
 
 
+@app.command("train-policy")
+def train_policy(
+    data: Annotated[Path, typer.Option(help="Dataset folder with camera poses (door).")],
+    out: Annotated[Path, typer.Option(help="Run folder: model/, loss.jsonl, train_config.json.")],
+    steps: Annotated[int, typer.Option(help="Optimiser steps.")] = 20_000,
+    max_minutes: Annotated[
+        float | None, typer.Option(help="Stop after this many minutes (model saved).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seeds the model, the data order and every draw.")] = 0,
+    size: Annotated[int, typer.Option(help="Training image width = height, px.")] = 64,
+    batch_size: Annotated[int, typer.Option(help="Frames per step.")] = 64,
+    lr: Annotated[float, typer.Option(help="Peak learning rate (cosine decay).")] = 3e-4,
+    model: Annotated[str, typer.Option(help="Model size: tiny or small.")] = "small",
+    horizon: Annotated[int, typer.Option(help="Actions predicted per frame.")] = 1,
+    action_space: Annotated[
+        str, typer.Option(help="camera4 (x, y, z, yaw: a multirotor) or camera6.")
+    ] = "camera4",
+    val: Annotated[
+        Path | None, typer.Option(help="Dataset to report sampled-action errors on.")
+    ] = None,
+    val_every: Annotated[int, typer.Option(help="Validate every N steps.")] = 1000,
+) -> None:
+    """Train the Pose-Diffusion baseline (docs/foresight.md); the model is OUT/model."""
+    from i2s_flight.datasets import DatasetError
+    from i2s_flight.policy.train import PolicyTrainConfig, TrainError
+    from i2s_flight.policy.train import train_policy as run_training
+
+    try:
+        cfg = PolicyTrainConfig(
+            data=data, out=out, steps=steps, max_minutes=max_minutes, seed=seed, size=size,
+            batch_size=batch_size, lr=lr, model=model, horizon=horizon,
+            action_space=action_space, val_data=val, val_every=val_every,
+        )  # fmt: skip
+        report = run_training(cfg)
+    except (TrainError, DatasetError) as e:
+        typer.echo(f"train-policy: {e}", err=True)
+        raise typer.Exit(2) from None
+    last = f", last loss {report.losses[-1]:.4f}" if report.losses else ""
+    typer.echo(f"{out}: {report.steps} steps, {report.stopped}, {report.seconds:.0f} s{last}")
+
+
 agent_app = typer.Typer(
     help="Robot agents: run an arm (simulated or real) on Zenoh for the core to drive.",
     no_args_is_help=True,

@@ -28,11 +28,13 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from i2s_flight.autopilot.base import Autopilot, Telemetry
+from i2s_flight.autopilot.base import Autopilot, AutopilotError, Telemetry
 from i2s_flight.camera.base import Camera, CameraError, CameraTimeout
 from i2s_flight.flightlog import FlightLog
+from i2s_flight.frames import CameraMount, euler_to_matrix, quat_to_matrix
 from i2s_flight.safety import GovernorResult, SafetyLimits, VehicleSnapshot, govern
-from i2s_flight.types import BodyVelocityCommand, Frame
+from i2s_flight.servo.dof import DofSpec, body_command_from_twist
+from i2s_flight.types import BodyVelocityCommand, Frame, Twist
 
 if sys.version_info >= (3, 11):
     from asyncio import TaskGroup
@@ -117,8 +119,11 @@ class FlightRuntime:
         config: RuntimeConfig | None = None,
         wall: Callable[[], float] = time.monotonic,
         keep_intervals: bool = False,
+        T_body_cam: np.ndarray | None = None,
     ) -> None:
         self.autopilot = autopilot
+        # The camera mount, for the controllers' 4-DoF solve (default: the standard mount).
+        self.T_body_cam = CameraMount().T_body_cam if T_body_cam is None else T_body_cam
         self.camera = camera
         self.limits = limits
         self.log = flightlog
@@ -166,6 +171,64 @@ class FlightRuntime:
     @property
     def offboard(self) -> bool:
         return self._offboard
+
+    # --- the robot-agnostic surface (mission_skills.skill.RobotRuntime) ------------------
+    @property
+    def engaged(self) -> bool:
+        return self._offboard
+
+    async def engage(self) -> None:
+        """Commands reach a multirotor in offboard only: enter it (if not already in)."""
+        if not self._offboard:
+            await self.enter_offboard()
+
+    def command_twist(self, twist: Twist, source: str) -> None:
+        """A 4-DoF controller's "body_frd" twist as the body velocity command."""
+        cmd = body_command_from_twist(twist, self.now(), source)
+        if not (np.all(np.isfinite(cmd.v_body_frd_m_s)) and math.isfinite(cmd.yaw_rate_rad_s)):
+            raise ValueError(f"command_twist: non-finite command {cmd}")
+        self.command(cmd)
+
+    def servo_dof(self) -> DofSpec:
+        return DofSpec.multirotor4(self.T_body_cam)
+
+    def servo_attitude(self) -> np.ndarray | None:
+        """R_level_body: the current roll/pitch (the body relative to its yaw-aligned level
+        frame), for the controllers' 4-DoF Jacobian; None without a finite attitude."""
+        q = self.autopilot.telemetry().q_ned_frd
+        if not np.all(np.isfinite(q)):
+            return None
+        R = quat_to_matrix(q)
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        return euler_to_matrix(0.0, 0.0, yaw).T @ R
+
+    def aux_frames(self) -> tuple[Frame, ...]:
+        return ()
+
+    async def outcome(self) -> dict[str, Any] | None:
+        return None  # the SITL's judge writes its record; the app reads it at the end
+
+    async def safe_end(self, hold_before_land_s: float = 1.0) -> str:
+        """After a failed step: hold (zero velocity through the governor) for a moment,
+        leave offboard, land and wait for the ground. With the link lost nothing is sent."""
+        if self.link_lost:
+            return "link lost: nothing sent"
+        self.clear_abort()
+        try:
+            t = self.autopilot.telemetry()
+            if not t.in_air and not t.armed:
+                return "on the ground"
+            if self._offboard:
+                self.hold("hold")
+                await self.sleep(hold_before_land_s)
+                await self.leave_offboard()
+            await self.autopilot.land(wait=True)
+            return "held, then landed"
+        except (AutopilotError, FlightFault, TimeoutError) as e:
+            if isinstance(e, LinkLost):
+                return "link lost while landing"
+            log.error("safe end failed: %s", e)
+            return f"landing failed: {e}"
 
     async def enter_offboard(self) -> None:
         self.hold("enter_offboard")

@@ -1,4 +1,6 @@
-"""The one safety governor: every setpoint goes through :func:`govern` before the vehicle.
+"""The one safety governor: every setpoint goes through :func:`govern` before the vehicle
+(a multirotor's body velocity and yaw rate) or :func:`govern_twist` before the arm (a 6-DoF
+camera twist, at the end of this module).
 
 :func:`govern` is a pure function of the requested command, the command sent last time,
 the time since then, what telemetry says about the vehicle and the limits. It returns the
@@ -40,7 +42,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from i2s_flight.types import BodyVelocityCommand
+from i2s_flight.types import BodyVelocityCommand, Twist
 
 REASONS: tuple[str, ...] = (
     "nan",
@@ -311,3 +313,122 @@ def govern(
         return GovernorResult(cmd, (), False)
     sent = BodyVelocityCommand(v, yaw_rate, cmd.stamp_s, cmd.source)
     return GovernorResult(sent, tuple(reasons), True)
+
+
+# ---------------------------------------------------------------------------- 6-DoF twists
+#
+# The manipulator's governor: the core commands an arm with a 6-DoF camera twist (what the
+# visual-servoing controller outputs), so the limits are on the twist itself. Like
+# :func:`govern`, :func:`govern_twist` is pure, never raises on its inputs and returns what
+# is actually to be sent with the reasons. Steps, in order:
+#
+# 1. ``nan``: a non-finite component -> the zero twist, nothing else applies.
+# 2. ``speed``, ``rate``: if the linear speed exceeds ``max_speed_m_s`` or the angular rate
+#    ``max_rate_rad_s``, the whole twist is scaled down by one factor, so its 6-D direction
+#    (the image motion the controller asked for) is kept.
+# 3. ``slew``: the change from the previous *sent* twist (itself brought within the limits)
+#    is scaled down by one factor so that the linear part changes by at most
+#    ``max_accel_m_s2 * dt_s`` and the angular part by ``max_ang_accel_rad_s2 * dt_s``.
+#    ``dt_s`` is on the robot's clock (sim time in lockstep); negative or non-finite counts
+#    as 0. A stop (the zero twist) is never slew-limited: a hold must take effect at once,
+#    and an arm decelerates within its own controller's limits.
+#
+# The output is finite and within the speed and rate limits whatever the input, and an
+# output equal to the request has no reasons.
+
+TWIST_REASONS: tuple[str, ...] = ("nan", "speed", "rate", "slew")
+"""Every reason :func:`govern_twist` can give, in the order its steps run."""
+
+
+@dataclass(frozen=True)
+class TwistLimits:
+    """What the twist governor allows a manipulator's camera (speeds are norms)."""
+
+    max_speed_m_s: float = 0.15
+    max_rate_rad_s: float = 0.6
+    max_accel_m_s2: float = 0.5
+    max_ang_accel_rad_s2: float = 2.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(
+                value, (int, float, np.integer, np.floating)
+            ):
+                raise TwistLimitsError(f.name, value, "expected a number")
+            value = float(value)
+            if not (math.isfinite(value) and value > 0.0):
+                raise TwistLimitsError(f.name, value, "must be finite and > 0")
+            object.__setattr__(self, f.name, value)
+
+
+class TwistLimitsError(SafetyLimitsError):
+    """A :class:`TwistLimits` field has a bad value; ``field`` names it."""
+
+    def __init__(self, field: str, value: object, expected: str) -> None:
+        ValueError.__init__(self, f"TwistLimits.{field}: {expected}, got {value!r}")
+        self.field = field
+        self.value = value
+        self.expected = expected
+
+
+def _twist_parts(twist: Twist) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(twist.v_m_s, dtype=np.float64), np.asarray(twist.w_rad_s, dtype=np.float64)
+
+
+def _speed_scale(v: np.ndarray, w: np.ndarray, limits: TwistLimits) -> tuple[float, list[str]]:
+    """One factor that brings both norms within their limits, and which limits bit."""
+    scale, reasons = 1.0, []
+    nv, nw = _norm(v), _norm(w)
+    if nv > limits.max_speed_m_s + _TOL:
+        scale = min(scale, limits.max_speed_m_s / nv)
+        reasons.append("speed")
+    if nw > limits.max_rate_rad_s + _TOL:
+        scale = min(scale, limits.max_rate_rad_s / nw)
+        reasons.append("rate")
+    return scale, reasons
+
+
+def govern_twist(
+    twist: Twist, previous: Twist | None, dt_s: float, limits: TwistLimits
+) -> tuple[Twist, tuple[str, ...]]:
+    """Return the twist to send instead of ``twist`` and the reasons it differs.
+
+    ``previous`` is the twist sent last time (in the same frame; another frame, or None,
+    means no slew limit), ``dt_s`` the robot time since it was sent. See the comment above
+    :data:`TWIST_REASONS` for the steps.
+    """
+    v, w = _twist_parts(twist)
+
+    # 1. Non-finite -> stop.
+    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
+        return Twist.zero(twist.frame), ("nan",)
+    if not (np.any(v) or np.any(w)):
+        return twist, ()  # a stop passes as it is (never slew-limited)
+
+    # 2. Speed and rate: one factor for the whole twist.
+    scale, reasons = _speed_scale(v, w, limits)
+    if scale < 1.0:
+        v, w = v * scale, w * scale
+
+    # 3. Slew from the previous sent twist (brought within the limits first).
+    if previous is not None and previous.frame == twist.frame:
+        pv, pw = _twist_parts(previous)
+        if np.all(np.isfinite(pv)) and np.all(np.isfinite(pw)):
+            p_scale, _ = _speed_scale(pv, pw, limits)
+            pv, pw = pv * p_scale, pw * p_scale
+            dt = float(dt_s) if math.isfinite(dt_s) and dt_s > 0.0 else 0.0
+            dv, dw = v - pv, w - pw
+            k = 1.0
+            ndv, ndw = _norm(dv), _norm(dw)
+            if ndv > limits.max_accel_m_s2 * dt + _TOL:
+                k = min(k, limits.max_accel_m_s2 * dt / ndv)
+            if ndw > limits.max_ang_accel_rad_s2 * dt + _TOL:
+                k = min(k, limits.max_ang_accel_rad_s2 * dt / ndw)
+            if k < 1.0:
+                v, w = pv + k * dv, pw + k * dw
+                reasons.append("slew")
+
+    if not reasons:
+        return twist, ()
+    return Twist(v, w, twist.frame), tuple(reasons)

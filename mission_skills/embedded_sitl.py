@@ -5,6 +5,8 @@ process (so it never competes with the app for the GIL) and flies there.
 2. Start ``python -m sitl`` in lockstep and wait for its READY line.
 3. Hand out the MAVSDK-style URL and the Zenoh endpoint; stop it with SIGINT at the end
    and read the judge's record.
+
+Starting, retrying on taken ports and stopping are :class:`~mission_skills.embedded.EmbeddedProcess`'s.
 """
 
 from __future__ import annotations
@@ -12,16 +14,13 @@ from __future__ import annotations
 import json
 import logging
 import os
-import signal
 import socket
-import subprocess
 import sys
-import threading
-import time
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from mission_skills.embedded import EmbeddedProcess, PortTaken, free_tcp_port
 
 log = logging.getLogger(__name__)
 
@@ -70,13 +69,7 @@ def _instance_range() -> tuple[int, int]:
     return start, stop
 
 
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class SitlPortTaken(RuntimeError):
+class SitlPortTaken(PortTaken):
     """The embedded SITL could not bind its ports (another process took them first)."""
 
 
@@ -93,32 +86,27 @@ class SitlOptions:
     pitch_up_deg: float = 0.0
 
 
-class EmbeddedSitl:
+class EmbeddedSitl(EmbeddedProcess):
+    what = "SITL"
+    ready_prefix = "SITL READY"
+    port_taken = SitlPortTaken
+
     def __init__(self, options: SitlOptions, record_path: Path) -> None:
+        super().__init__()
         self.options = options
         self.record_path = record_path
         self.instance = free_instance(*_instance_range())
         self.zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-        self._proc: subprocess.Popen[str] | None = None
-        self._tail: deque[str] = deque(maxlen=40)
 
     @property
     def url(self) -> str:
         return f"udpin://0.0.0.0:{PX4_API_REMOTE + self.instance}"
 
-    def start(self, timeout_s: float = 60.0, attempts: int = 3) -> None:
-        """Start it; if another process took the chosen ports meanwhile, pick new ones."""
-        for attempt in range(attempts):
-            try:
-                self._start_once(timeout_s)
-                return
-            except SitlPortTaken:
-                if attempt == attempts - 1:
-                    raise
-                self.instance = free_instance()
-                self.zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    def new_ports(self) -> None:
+        self.instance = free_instance(*_instance_range())
+        self.zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
 
-    def _start_once(self, timeout_s: float) -> None:
+    def command(self) -> list[str]:
         o = self.options
         cmd = [
             sys.executable,
@@ -145,58 +133,7 @@ class EmbeddedSitl:
             "--parent-pid",
             str(os.getpid()),
         ]
-        cmd += ["--lockstep"] if o.lockstep else ["--speed", str(o.speed)]
-        log.info("embedded SITL: %s", " ".join(cmd))
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self._proc = subprocess.Popen(
-            cmd,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            env=env,
-            start_new_session=True,
-        )
-        ready = threading.Event()
-
-        def reader() -> None:
-            assert self._proc is not None and self._proc.stdout is not None
-            for line in self._proc.stdout:
-                self._tail.append(line.rstrip())
-                if line.startswith("SITL READY"):
-                    ready.set()
-                log.debug("sitl: %s", line.rstrip())
-
-        threading.Thread(target=reader, name="sitl-output", daemon=True).start()
-        deadline = time.monotonic() + timeout_s
-        while not ready.wait(0.1):
-            if self._proc.poll() is not None or time.monotonic() > deadline:
-                tail = "\n".join(self._tail)
-                self.stop()
-                if "Address already in use" in tail or "cannot bind" in tail:
-                    raise SitlPortTaken(tail)
-                raise RuntimeError(
-                    f"embedded SITL did not start (exit {self._proc.returncode}):\n{tail}"
-                )
-
-    def alive(self) -> bool:
-        return self._proc is not None and self._proc.poll() is None
-
-    def kill(self) -> None:
-        """Kill it without a word (the link-loss tests)."""
-        if self._proc is not None and self._proc.poll() is None:
-            os.killpg(self._proc.pid, signal.SIGKILL)
-            self._proc.wait(5)
-
-    def stop(self, timeout_s: float = 10.0) -> None:
-        p = self._proc
-        if p is None or p.poll() is not None:
-            return
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(5)
+        return cmd + (["--lockstep"] if o.lockstep else ["--speed", str(o.speed)])
 
     def outcome(self) -> dict[str, Any] | None:
         """The judge's record, if the episode ended (crossed, collision, ...)."""

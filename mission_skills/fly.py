@@ -8,6 +8,9 @@
 5. Write the run folder: flight.jsonl, subgoal/reached images, plots, summary.json.
 Exit status: 0 success (in the SITL's door world: the door was crossed), 1 failure,
 2 invalid mission or arguments, 3 link lost.
+
+Arm missions (``robot:``) take the same steps with the arm agent in place of the autopilot
+(:mod:`mission_skills.fly_arm`); :func:`fly` picks the flier from the mission's kind.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import math
 import signal
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,7 +31,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from mission_skills.schema import Mission, MissionError, load_mission
+from mission_skills.schema import AnyMission, Mission, MissionError, load_mission
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +52,7 @@ class FlyOptions:
     out: Path = Path("runs")
     live: bool = True
     plots: bool = True
+    task: str | None = None  # arm missions: the simulated task instead of robot.task
 
 
 class Progress:
@@ -99,15 +104,32 @@ def fly(opts: FlyOptions) -> int:
             f"cannot read mission {opts.path}: {e}", style="red", markup=False, soft_wrap=True
         )
         return EXIT_INVALID
+    return _fliers()[mission.kind](mission, opts, console)
+
+
+Flier = Callable[[Any, FlyOptions, Console], int]
+
+
+def _fliers() -> dict[str, Flier]:
+    """Mission kind -> the function that runs it (imported lazily: the arm's needs Zenoh)."""
+    from mission_skills.fly_arm import fly_arm
+
+    return {"drone": _fly_drone, "arm": fly_arm}
+
+
+def invalid(console: Console, e: Exception) -> int:
+    """Report a bad backend name or option (before anything connects); EXIT_INVALID."""
+    msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+    console.print(f"invalid mission or option: {msg}", style="red", markup=False, soft_wrap=True)
+    return EXIT_INVALID
+
+
+def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
     connection = opts.connect or mission.vehicle.connection or SITL_CONNECTION
     try:
         _check_names(mission, opts)
     except (KeyError, ValueError) as e:
-        msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
-        console.print(
-            f"invalid mission or option: {msg}", style="red", markup=False, soft_wrap=True
-        )
-        return EXIT_INVALID
+        return invalid(console, e)
 
     from i2s_flight.flightlog import RunFolder, plot_run
 
@@ -176,13 +198,8 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
     """Backend names exist (registries), before anything connects."""
     import i2s_flight.autopilot  # noqa: F401
     import i2s_flight.camera  # noqa: F401
-    import i2s_flight.foresight  # noqa: F401
-    import i2s_flight.servo  # noqa: F401  (registers the controllers)
     from i2s_flight.autopilot.base import AUTOPILOTS
     from i2s_flight.camera.base import CAMERAS
-    from i2s_flight.foresight.base import FORESIGHTS
-    from i2s_flight.servo.base import CONTROLLERS
-    from mission_skills.wiring import FORESIGHT_BUILDERS
 
     ap = opts.autopilot or mission.vehicle.autopilot
     if ap not in AUTOPILOTS:
@@ -193,8 +210,21 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
         raise KeyError(
             f"camera.backend: unknown {mission.camera.backend!r}; known: {', '.join(CAMERAS.names())}"
         )
+    check_servo_names(mission, opts)
+
+
+def check_servo_names(mission: AnyMission, opts: FlyOptions) -> None:
+    """The foresight and controller names exist (the ``--controller`` override applied),
+    and the foresight timeout is valid; any kind of mission."""
+    import i2s_flight.foresight  # noqa: F401
+    import i2s_flight.servo  # noqa: F401  (registers the controllers)
+    from i2s_flight.foresight.base import FORESIGHTS
+    from i2s_flight.servo.base import CONTROLLERS
+    from mission_skills.wiring import FORESIGHT_BUILDERS_BY_KIND
+
+    builders = FORESIGHT_BUILDERS_BY_KIND[mission.kind]
     fs = opts.foresight or (mission.foresight.backend if mission.foresight else None)
-    if fs is not None and fs not in FORESIGHTS and fs not in FORESIGHT_BUILDERS:
+    if fs is not None and fs not in FORESIGHTS and fs not in builders:
         raise KeyError(
             f"--foresight / foresight.backend: unknown {fs!r}; known: {', '.join(FORESIGHTS.names())}"
         )
@@ -202,8 +232,10 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
         name = getattr(step, "controller", None)
         if opts.controller:
             step_ctl = opts.controller
-            if name is not None:
+            if name is not None and name != step_ctl:
                 object.__setattr__(step, "controller", step_ctl)
+                # The mission's controller_options belong to the controller it names.
+                object.__setattr__(step, "controller_options", {})
             name = step_ctl if name is not None else None
         if name is not None and name not in CONTROLLERS:
             raise KeyError(
@@ -212,7 +244,7 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
     foresight_timeout_s(mission)
 
 
-def foresight_timeout_s(mission: Mission) -> float:
+def foresight_timeout_s(mission: AnyMission) -> float:
     """``foresight.options.timeout_s``: the longest one subgoal may take to imagine; longer
     and the skill aborts (hold, land). Default 30 s."""
     from mission_skills.imagine_servo import DEFAULT_FORESIGHT_TIMEOUT_S
@@ -233,6 +265,7 @@ async def _fly_async(
 ) -> tuple[dict[str, Any], int]:
     from i2s_flight.autopilot import open_autopilot
     from i2s_flight.autopilot.base import AutopilotError
+    from i2s_flight.foresight.base import warm_up
     from i2s_flight.link.config import ZenohSettings, open_session
     from i2s_flight.runtime import FlightRuntime, LinkLost, RuntimeConfig
     from mission_skills.runner import run_mission
@@ -263,6 +296,8 @@ async def _fly_async(
         camera = build_camera(mission, env)
         await camera.start()
         foresight = build_foresight(mission, env, opts.foresight)
+        if foresight is not None:
+            await warm_up(foresight)  # weights load on the ground, not in the first subgoal
         # In lockstep the simulator pauses for the app, so frames arrive as fast as both
         # sides manage together: camera staleness is judged on the sim clock there.
         runtime_cfg = (
@@ -270,9 +305,11 @@ async def _fly_async(
             if env.lockstep
             else RuntimeConfig()
         )
-        rt = FlightRuntime(ap, camera, mission.limits, flightlog, runtime_cfg)
-        clock[0] = rt.now
         T_body_cam = mount_of(mission.camera).T_body_cam
+        rt = FlightRuntime(
+            ap, camera, mission.limits, flightlog, runtime_cfg, T_body_cam=T_body_cam
+        )
+        clock[0] = rt.now
 
         def on_progress(**kw: Any) -> None:
             t = ap.telemetry()

@@ -7,6 +7,13 @@ changing (the foresight "has arrived") or the subgoal budget is spent.
 3. Servo towards ``I_g`` (one controller step per frame, off the event loop) until the
    photometric error is below ``eps_phi`` or ``servo_max_steps`` steps have run.
 4. Back to 1.
+
+The skill is robot-agnostic: it drives any :class:`~mission_skills.skill.RobotRuntime`
+(the drone's ``FlightRuntime``, the arm's ``ArmRuntime``). The runtime says which DoF the
+controller solves in (``servo_dof``: a multirotor's 4, an arm's camera 6), gives the
+attitude a 4-DoF solve needs (``servo_attitude``), the robot's other cameras for
+multi-view foresight (``aux_frames``), and takes the controller's twist
+(``command_twist``) through its governor.
 """
 
 from __future__ import annotations
@@ -25,9 +32,7 @@ from i2s_flight.foresight.base import (
     Subgoal,
     subgoal_difference,
 )
-from i2s_flight.frames import euler_to_matrix, quat_to_matrix
 from i2s_flight.servo.base import CONTROLLERS, Controller, ServoObservation
-from i2s_flight.servo.dof import DofSpec, body_command_from_twist
 from i2s_flight.types import Frame
 from mission_skills import schema
 from mission_skills.skill import SKILLS, SkillContext, SkillResult
@@ -36,15 +41,6 @@ from mission_skills.skill import SKILLS, SkillContext, SkillResult
 DEFAULT_FORESIGHT_TIMEOUT_S = 30.0
 #: Consecutive controller failures (exceptions, NaN) tolerated before the skill aborts.
 MAX_CONTROLLER_FAULTS = 5
-
-
-def _level_from_body(q_ned_frd: np.ndarray) -> np.ndarray | None:
-    """R_level_body: the current roll/pitch (the body relative to its yaw-aligned level frame)."""
-    if not np.all(np.isfinite(q_ned_frd)):
-        return None
-    R = quat_to_matrix(q_ned_frd)
-    yaw = math.atan2(R[1, 0], R[0, 0])
-    return euler_to_matrix(0.0, 0.0, yaw).T @ R
 
 
 @SKILLS.register("imagine_servo")
@@ -57,17 +53,22 @@ class ImagineServo:
     def make_controller(self, ctx: SkillContext) -> Controller:
         return CONTROLLERS.create(
             self.step.controller,
-            dof=DofSpec.multirotor4(ctx.T_body_cam),
+            dof=ctx.robot.servo_dof(),
             seed=ctx.seed,
             **self.step.controller_options,
         )
 
-    async def _imagine(self, ctx: SkillContext, frame: Frame, deadline_s: float) -> Subgoal:
-        """Imagine while holding; keep acknowledging frames so a lockstep sim runs on."""
+    async def _imagine(
+        self, ctx: SkillContext, frame: Frame, deadline_s: float
+    ) -> tuple[Subgoal, int]:
+        """Imagine while holding; keep acknowledging frames so a lockstep sim runs on.
+        Returns the subgoal and the index of the last frame handled (servoing starts after
+        it: each frame is handled once)."""
         assert ctx.foresight is not None
-        rt = ctx.rt
+        rt = ctx.robot
         rt.hold("skill_hold")
-        task = asyncio.ensure_future(ctx.foresight.imagine(Observation(frame), self.step.prompt))
+        observation = Observation(frame, rt.aux_frames())
+        task = asyncio.ensure_future(ctx.foresight.imagine(observation, self.step.prompt))
         timeout_s = min(ctx.foresight_timeout_s, max(0.0, deadline_s - rt.now()))
         start_wall, start_t = time.monotonic(), rt.now()
         last = frame.index
@@ -89,7 +90,7 @@ class ImagineServo:
                     rt.frame_done(f)
                 except TimeoutError:
                     await asyncio.sleep(0)
-            return task.result()
+            return task.result(), last
         finally:
             if not task.done():
                 task.cancel()
@@ -100,9 +101,9 @@ class ImagineServo:
             return SkillResult(
                 False, "imagine_servo needs a foresight backend (mission: foresight:)"
             )
-        rt, st = ctx.rt, self.step
-        if not rt.offboard:
-            await rt.enter_offboard()
+        rt, st = ctx.robot, self.step
+        if not rt.engaged:
+            await rt.engage()
         controller = self.make_controller(ctx)
         controller.reset(ctx.seed)
         deadline = rt.now() + st.timeout_s
@@ -119,7 +120,7 @@ class ImagineServo:
                 frame = await rt.next_frame(last_index)
                 ctx.progress(skill=self.name, subgoal=k, status="imagining")
                 try:
-                    subgoal = await self._imagine(ctx, frame, deadline)
+                    subgoal, last_index = await self._imagine(ctx, frame, deadline)
                 except ForesightError as e:
                     rt.hold("skill_hold")
                     raise rt.fault("foresight", str(e)) from e
@@ -144,7 +145,7 @@ class ImagineServo:
                     )
                 previous = subgoal
                 pe, last_index, n = await self._servo(
-                    ctx, controller, subgoal, k, total_steps, deadline
+                    ctx, controller, subgoal, k, total_steps, deadline, last_index
                 )
                 total_steps += n
                 pe_history.append(pe)
@@ -166,13 +167,14 @@ class ImagineServo:
         k: int,
         step0: int,
         deadline: float,
+        after_index: int = -1,
     ) -> tuple[float, int, int]:
-        rt, st = ctx.rt, self.step
+        rt, st = ctx.robot, self.step
         prev_frame: Frame | None = None
         # Controllers that solve in 4 DoF take the current roll/pitch (keyword-only extra).
         takes_attitude = "R_level_body" in inspect.signature(controller.step).parameters
         pe, faults, n = math.inf, 0, 0
-        last_index = -1
+        last_index = after_index
         for n in range(1, st.servo_max_steps + 1):
             rt.check()
             if rt.now() > deadline:
@@ -180,20 +182,20 @@ class ImagineServo:
             frame = await rt.next_frame(last_index)
             last_index = frame.index
             obs = ServoObservation(current=frame, goal_rgb=subgoal.rgb, previous=prev_frame)
-            kw = (
-                {"R_level_body": _level_from_body(ctx.autopilot.telemetry().q_ned_frd)}
-                if takes_attitude
-                else {}
-            )
+            kw = {"R_level_body": rt.servo_attitude()} if takes_attitude else {}
             try:
                 out = await asyncio.to_thread(controller.step, obs, **kw)
-                cmd = body_command_from_twist(out.twist, rt.now(), "servo")
-                if not (
-                    np.all(np.isfinite(cmd.v_body_frd_m_s)) and math.isfinite(cmd.yaw_rate_rad_s)
-                ):
+                if not np.all(np.isfinite(out.twist.as_vector())):
                     raise ValueError(
-                        f"controller {controller.name!r} returned a non-finite command {cmd}"
+                        f"controller {controller.name!r} returned a non-finite twist {out.twist}"
                     )
+                # Reached (or out of steps): hold instead of the last twist, and before the
+                # frame is acknowledged, so a lockstep sim never steps on with it.
+                done = out.photometric_error < st.eps_phi or n == st.servo_max_steps
+                if done:
+                    rt.hold("skill_hold")
+                else:
+                    rt.command_twist(out.twist, "servo")
             except ValueError as e:
                 faults += 1
                 rt.hold("skill_hold")
@@ -203,7 +205,6 @@ class ImagineServo:
                     raise rt.fault("controller", f"{faults} consecutive failures; last: {e}") from e
                 continue
             faults = 0
-            rt.command(cmd)
             rt.frame_done(frame)
             pe = out.photometric_error
             if ctx.flightlog is not None:
@@ -216,7 +217,7 @@ class ImagineServo:
                     timings_s=out.timings_s,
                 )
             ctx.progress(skill=self.name, subgoal=k, pe=pe, step=n, status="servoing")
-            if pe < st.eps_phi:
+            if done:
                 break
             prev_frame = frame
         rt.hold("skill_hold")

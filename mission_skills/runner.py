@@ -1,9 +1,11 @@
-"""Chains a mission's steps. On a failed or aborted step: hold, then land.
+"""Chains a mission's steps. On a failed or aborted step: make the robot safe.
 
 1. Build each step's skill from the registry (validated steps only reach here).
-2. Run it through the runtime so an abort (SIGINT, a watchdog) cancels it.
-3. On failure: hold (zero velocity through the governor) for a moment, leave offboard,
-   land and wait for the ground. With the link lost nothing more is sent.
+2. Run it through the runtime so an abort (SIGINT, a watchdog) cancels it; after it, note
+   what the simulator's judge says (``rt.outcome()``; None without a judge).
+3. On failure: ``rt.safe_end()``. The drone holds (zero velocity through the governor) for
+   a moment, leaves offboard, lands and waits for the ground; the arm stops. With the link
+   lost nothing more is sent.
 """
 
 from __future__ import annotations
@@ -15,16 +17,15 @@ from typing import Any
 from i2s_flight.autopilot.base import AutopilotError
 from i2s_flight.camera.base import CameraError
 from i2s_flight.foresight.base import ForesightError
-from i2s_flight.runtime import FlightFault, LinkLost
-from mission_skills import basic, imagine_servo  # noqa: F401  (register the skills)
-from mission_skills.schema import Mission
+from i2s_flight.runtime import FlightFault
+from mission_skills import basic, grasp, imagine_servo, pose_diffusion  # noqa: F401  (register the skills)
+from mission_skills.schema import AnyMission
 from mission_skills.skill import SKILLS, SkillContext, SkillResult
 
 log = logging.getLogger(__name__)
 
 #: Errors a skill may end in; anything else is a bug and propagates (after the safe end).
 SKILL_ERRORS = (FlightFault, AutopilotError, CameraError, ForesightError, TimeoutError, ValueError)
-HOLD_BEFORE_LAND_S = 1.0
 
 
 @dataclass
@@ -36,6 +37,7 @@ class StepReport:
     t_start_s: float
     t_end_s: float
     data: dict[str, Any] = field(default_factory=dict)
+    judge: dict[str, Any] | None = None  # the simulator judge's verdict after the step
 
 
 @dataclass
@@ -54,8 +56,8 @@ class MissionReport:
         }
 
 
-async def run_mission(mission: Mission, ctx: SkillContext) -> MissionReport:
-    rt = ctx.rt
+async def run_mission(mission: AnyMission, ctx: SkillContext) -> MissionReport:
+    rt = ctx.robot
     reports: list[StepReport] = []
     for i, step in enumerate(mission.steps):
         skill = SKILLS.create(step.skill, step=step)
@@ -69,9 +71,17 @@ async def run_mission(mission: Mission, ctx: SkillContext) -> MissionReport:
         except BaseException:
             await _safe_end(ctx)
             raise
+        judge = await rt.outcome()
         reports.append(
             StepReport(
-                i, skill.name, result.ok, result.detail, t0, rt.now(), _jsonable(result.data)
+                i,
+                skill.name,
+                result.ok,
+                result.detail,
+                t0,
+                rt.now(),
+                _jsonable(result.data),
+                judge,
             )
         )
         _log_skill(ctx, i, skill.name, "ok" if result.ok else "failed", detail=result.detail)
@@ -83,25 +93,12 @@ async def run_mission(mission: Mission, ctx: SkillContext) -> MissionReport:
 
 
 async def _safe_end(ctx: SkillContext) -> str:
-    rt = ctx.rt
-    if rt.link_lost:
-        return "link lost: nothing sent"
-    rt.clear_abort()
+    """The runtime knows what "safe" means for its robot (drone: hold, then land)."""
     try:
-        t = ctx.autopilot.telemetry()
-        if not t.in_air and not t.armed:
-            return "on the ground"
-        if rt.offboard:
-            rt.hold("hold")
-            await rt.sleep(HOLD_BEFORE_LAND_S)
-            await rt.leave_offboard()
-        await ctx.autopilot.land(wait=True)
-        return "held, then landed"
-    except (AutopilotError, FlightFault, TimeoutError) as e:
-        if isinstance(e, LinkLost):
-            return "link lost while landing"
+        return await ctx.robot.safe_end()
+    except (AutopilotError, FlightFault, TimeoutError) as e:  # a backstop: never mask the cause
         log.error("safe end failed: %s", e)
-        return f"landing failed: {e}"
+        return f"safe end failed: {e}"
 
 
 def _log_skill(ctx: SkillContext, index: int, name: str, status: str, **extra: Any) -> None:

@@ -19,6 +19,11 @@ Three layers of checks, all reported with ``file:line``:
    altitude inside the altitude band, motion only between a takeoff and a land/rtl, the
    mission ends on the ground, ``imagine_servo`` has a ``foresight:`` section.
 
+Two kinds of mission, told apart by their robot section: ``vehicle:`` (or neither) is a
+drone mission (:class:`Mission`), ``robot:`` an arm mission (:class:`ArmMission`: reach
+with ``imagine_servo``, then ``grasp``). Each kind has its own skills, safety limits and
+camera section; a skill of the other kind is refused naming the kind it belongs to.
+
 Backend names (autopilot, camera, foresight, controller) are checked by the runtime's
 registries, which this module does not import.
 """
@@ -32,7 +37,7 @@ import types
 import typing
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, TypeAlias
 
 import yaml
 from pydantic import (
@@ -48,6 +53,9 @@ from pydantic import (
 from i2s_flight.frames import CameraMount
 from i2s_flight.safety import SafetyLimits, SafetyLimitsError
 from i2s_flight.types import Intrinsics
+
+if TYPE_CHECKING:
+    from mission_skills.schema_arm import ArmMission
 
 MISSIONS_DIR = Path(__file__).with_name("missions")
 """Where the shipped missions live (``door_cross.yaml``, ...)."""
@@ -305,6 +313,34 @@ class ImagineServo(_Step):
         return v.strip()
 
 
+class PoseDiffusion(_Step):
+    """The paper's Pose-Diffusion baseline: a policy trained on the demonstrations
+    (``i2s-flight train-policy``) samples the next camera motion from each frame; flown as
+    ``motion / step_time_s`` (speed and turn rate capped) until its translation stays below
+    ``stop_translation_m`` for a few frames (arrived) or ``max_steps`` frames have run."""
+
+    skill: Literal["pose_diffusion"]
+    model_dir: Annotated[str, Field(min_length=1)]
+    """The policy folder (``OUT/model`` of ``i2s-flight train-policy``: config.json, model.safetensors)."""
+    max_steps: PosInt = 900
+    sample_steps: PosInt = 10
+    """DDIM denoising steps per action."""
+    stop_translation_m: PosFloat = 0.1
+    step_time_s: PosFloat = 1.0
+    """The time one predicted motion (one demonstration step) is flown in."""
+    max_speed_m_s: PosFloat = 0.5
+    max_rate_rad_s: PosFloat = 0.8
+    timeout_s: PosFloat = 120.0
+
+    @field_validator("model_dir")
+    @classmethod
+    def _model_folder(cls, v: str) -> str:
+        # Checked before take-off: a missing model would otherwise fail in the air.
+        if not (Path(v).expanduser() / "config.json").is_file():
+            raise ValueError(f"no pose-diffusion model folder (with config.json) at {v!r}")
+        return v
+
+
 class Forward(_Step):
     """The hard-coded crossing: fly ``distance_m`` straight ahead at ``speed_m_s``."""
 
@@ -336,7 +372,7 @@ class Rtl(_Step):
 
 
 Step = Annotated[
-    Takeoff | Hold | Goto | Yaw | ImagineServo | Forward | Land | Rtl,
+    Takeoff | Hold | Goto | Yaw | ImagineServo | PoseDiffusion | Forward | Land | Rtl,
     Field(discriminator="skill"),
 ]
 SKILLS: dict[str, type[_Step]] = {
@@ -345,6 +381,7 @@ SKILLS: dict[str, type[_Step]] = {
     "goto": Goto,
     "yaw": Yaw,
     "imagine_servo": ImagineServo,
+    "pose_diffusion": PoseDiffusion,
     "forward": Forward,
     "land": Land,
     "rtl": Rtl,
@@ -355,30 +392,41 @@ SKILLS: dict[str, type[_Step]] = {
 # ---------------------------------------------------------------------------- mission
 
 
-class Mission(_Model):
-    """A validated mission. Build with :func:`load_mission` (file:line errors) or
-    :func:`parse_mission`; ``Mission.model_validate(dict)`` runs the same checks."""
+class _MissionBase(_Model):
+    """What every kind of mission has: a name, a description, its place in the file."""
+
+    kind: ClassVar[str] = ""
+    skills: ClassVar[dict[str, type[_Step]]] = {}
 
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")]
     description: str = ""
+
+    _source: str = PrivateAttr(default="<mission>")
+    _root: yaml.Node | None = PrivateAttr(default=None)
+
+    def where(self, loc: Loc) -> str:
+        """``file:line`` of a location such as ``("steps", 2)``, for runtime messages."""
+        line = _line_of(self._root, loc)
+        return f"{self._source}:{line}" if line is not None else self._source
+
+
+class Mission(_MissionBase):
+    """A validated drone mission. Build with :func:`load_mission` (file:line errors) or
+    :func:`parse_mission`; ``Mission.model_validate(dict)`` runs the same checks."""
+
+    kind: ClassVar[str] = "drone"
+    skills: ClassVar[dict[str, type[_Step]]] = SKILLS
+
     vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
     foresight: ForesightConfig | None = None
     safety: SafetyOverrides = Field(default_factory=SafetyOverrides)
     camera: CameraConfig = Field(default_factory=CameraConfig)
     steps: Annotated[list[Step], Field(min_length=1)]
 
-    _source: str = PrivateAttr(default="<mission>")
-    _root: yaml.Node | None = PrivateAttr(default=None)
-
     @property
     def limits(self) -> SafetyLimits:
         """The governor's limits for this mission (defaults with ``safety:`` applied)."""
         return self.safety.limits()
-
-    def where(self, loc: Loc) -> str:
-        """``file:line`` of a location such as ``("steps", 2)``, for runtime messages."""
-        line = _line_of(self._root, loc)
-        return f"{self._source}:{line}" if line is not None else self._source
 
     @model_validator(mode="after")
     def _check_meaning(self) -> Mission:
@@ -433,6 +481,16 @@ class Mission(_Model):
             yield ("steps", last), "the mission ends in the air: add a land or rtl step"
 
 
+AnyMission: TypeAlias = "Mission | ArmMission"
+MISSION_KINDS: dict[str, type[_MissionBase]] = {"vehicle": Mission}
+"""The robot section that makes a mission of its kind (neither: a drone mission); the
+arm kind (``robot:``) registers itself from :mod:`mission_skills.schema_arm`."""
+SKILL_KINDS: dict[str, tuple[str, dict[str, type[_Step]]]] = {
+    "drone": ("a drone mission (vehicle:)", SKILLS),
+}
+"""Mission kind -> (how to name it in errors, its skill table)."""
+
+
 # ---------------------------------------------------------------------------- loading
 
 
@@ -445,7 +503,7 @@ def shipped_mission(name: str) -> Path:
     return path
 
 
-def load_mission(path: str | Path) -> Mission:
+def load_mission(path: str | Path) -> AnyMission:
     """Read and validate a mission file; raises :class:`MissionError` (file:line: ...)."""
     p = Path(path)
     try:
@@ -455,8 +513,9 @@ def load_mission(path: str | Path) -> Mission:
     return parse_mission(text, source=str(path))
 
 
-def parse_mission(text: str, source: str = "<string>") -> Mission:
-    """Validate mission YAML text; ``source`` names it in errors."""
+def parse_mission(text: str, source: str = "<string>") -> AnyMission:
+    """Validate mission YAML text; ``source`` names it in errors. The robot section picks
+    the kind (:data:`MISSION_KINDS`)."""
     root, data = _compose(text, source)
     if root is None:
         raise MissionError([f"{source}:1: the mission file is empty"])
@@ -465,13 +524,25 @@ def parse_mission(text: str, source: str = "<string>") -> Mission:
         raise MissionError(
             [f"{source}:{_line(root)}: a mission is a mapping (name:, steps:, ...), got a {kind}"]
         )
+    sections = [k for k in MISSION_KINDS if k in data]
+    if len(sections) > 1:
+        node = _key_node_at(root, (sections[1],))
+        line = _line(node) if node is not None else 1
+        raise MissionError(
+            [
+                f"{source}:{line}: {sections[1]}: give vehicle: (a drone) or robot: (an arm), "
+                "not both"
+            ]
+        )
+    cls = MISSION_KINDS[sections[0]] if sections else Mission
     try:
-        mission = Mission.model_validate(data)
+        mission = cls.model_validate(data)
     except ValidationError as e:
-        raise MissionError(_format_errors(e, root, source)) from None
+        raise MissionError(_format_errors(e, root, source, cls)) from None
     mission._source = source
     mission._root = root
-    return mission
+    # A class of MISSION_KINDS: Mission or ArmMission.
+    return mission  # type: ignore[return-value]
 
 
 def _line(node: yaml.Node) -> int:
@@ -584,14 +655,14 @@ def _unwrap(annotation: Any) -> Any:
             return annotation
 
 
-def _model_at(loc: Loc) -> type[BaseModel] | None:
-    """The model class whose field ``loc[-1]`` is, walking from :class:`Mission`."""
-    cls: Any = Mission
+def _model_at(loc: Loc, root_cls: type[_MissionBase] = Mission) -> type[BaseModel] | None:
+    """The model class whose field ``loc[-1]`` is, walking from the mission class."""
+    cls: Any = root_cls
     for el in loc[:-1]:
         if isinstance(el, int):
             continue
-        if isinstance(el, str) and el in SKILLS:
-            cls = SKILLS[el]
+        if isinstance(el, str) and el in root_cls.skills:
+            cls = root_cls.skills[el]
             continue
         if isinstance(cls, type) and issubclass(cls, BaseModel) and el in cls.model_fields:
             cls = _unwrap(cls.model_fields[el].annotation)
@@ -619,18 +690,27 @@ def _num(x: Any) -> str:
     return f"{x:g}" if isinstance(x, float) else str(x)
 
 
-def _message(err: Any) -> str:
+def _unknown_skill(tag: Any, root_cls: type[_MissionBase]) -> str:
+    known = ", ".join(root_cls.skills)
+    for kind, (what, table) in SKILL_KINDS.items():
+        if kind != root_cls.kind and tag in table:
+            here = SKILL_KINDS[root_cls.kind][0]
+            return f"{tag!r} is a skill of {what}; {here} takes: {known}"
+    return f"unknown skill {tag!r}; known skills: {known}"
+
+
+def _message(err: Any, root_cls: type[_MissionBase] = Mission) -> str:
     t, ctx, value = err["type"], err.get("ctx") or {}, err.get("input")
     if t == "missing":
         return "required field is missing"
     if t == "extra_forbidden":
-        model = _model_at(tuple(err["loc"]))
+        model = _model_at(tuple(err["loc"]), root_cls)
         allowed = f" (allowed: {', '.join(model.model_fields)})" if model else ""
         return f"unknown field{allowed}"
     if t == "union_tag_invalid":
-        return f"unknown skill {ctx.get('tag')!r}; known skills: {', '.join(SKILLS)}"
+        return _unknown_skill(ctx.get("tag"), root_cls)
     if t == "union_tag_not_found":
-        return f"a step needs a 'skill:' key; known skills: {', '.join(SKILLS)}"
+        return f"a step needs a 'skill:' key; known skills: {', '.join(root_cls.skills)}"
     if t in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
         op, bound = {
             "greater_than": (">", "gt"),
@@ -659,7 +739,9 @@ def _message(err: Any) -> str:
     return f"{err['msg']}, got {value!r}"
 
 
-def _format_errors(e: ValidationError, root: yaml.Node, source: str) -> list[str]:
+def _format_errors(
+    e: ValidationError, root: yaml.Node, source: str, root_cls: type[_MissionBase] = Mission
+) -> list[str]:
     issues: list[tuple[int, str]] = []
     for err in e.errors():
         loc: Loc = tuple(err["loc"])
@@ -670,7 +752,7 @@ def _format_errors(e: ValidationError, root: yaml.Node, source: str) -> list[str
                 issues.append(_issue(root, full, msg, source, key=False))
             continue
         key = err["type"] == "extra_forbidden"
-        issues.append(_issue(root, loc, _message(err), source, key=key))
+        issues.append(_issue(root, loc, _message(err, root_cls), source, key=key))
     issues.sort(key=lambda x: x[0])
     return [msg for _, msg in issues]
 
@@ -680,3 +762,7 @@ def _issue(root: yaml.Node, loc: Loc, msg: str, source: str, key: bool) -> tuple
     line = _line(node) if node is not None else 1
     # A union tag names the skill in the path; YAML has it as `skill:`, the path keeps it.
     return line, f"{source}:{line}: {format_loc(loc)}: {msg}"
+
+
+# The arm kind (robot:) registers its mission class and skills; last, as it builds on the above.
+from mission_skills import schema_arm  # noqa: E402, F401

@@ -1,17 +1,25 @@
-"""The Skill protocol, what a skill may touch (SkillContext), and the registry.
+"""The Skill protocol, what a skill may touch (SkillContext, RobotRuntime), and the registry.
 
 A skill is built from its validated mission step (``SKILLS.create(step.skill, step=step)``)
-and run with a context. It commands the vehicle only through the runtime
-(``ctx.rt.command``), which governs every setpoint; it ends with a SkillResult or raises
-(FlightFault, AutopilotError, CameraError, ForesightError), and the runner then holds and
-lands.
+and run with a context. It commands the robot only through the runtime, which governs
+every command: ``ctx.rt.command_twist(twist, source)`` for a controller's twist (any robot),
+``ctx.rt.command(BodyVelocityCommand)`` in the drone's own skills. It ends with a
+SkillResult or raises (FlightFault, AutopilotError, CameraError, ForesightError), and the
+runner then makes the robot safe (``rt.safe_end()``: the drone holds and lands, the arm
+stops).
+
+:class:`RobotRuntime` is the surface that robot-agnostic skills (``imagine_servo``) and the
+runner use; :class:`~i2s_flight.runtime.FlightRuntime` (a multirotor over MAVLink) and
+:class:`~i2s_flight.robot.arm_runtime.ArmRuntime` (an arm agent over Zenoh) implement it.
+Arm-only skills (``grasp``) use :class:`ArmSurface` on top of it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
@@ -19,7 +27,103 @@ from i2s_flight.camera.base import Camera
 from i2s_flight.flightlog import FlightLog, RunFolder
 from i2s_flight.foresight.base import Foresight
 from i2s_flight.registry import Registry
-from i2s_flight.runtime import FlightRuntime
+from i2s_flight.servo.dof import DofSpec
+from i2s_flight.types import Frame, Twist
+
+T = TypeVar("T")
+
+
+@runtime_checkable
+class RobotRuntime(Protocol):
+    """What a skill may do to any robot; every command passes the robot's one governor.
+
+    Time: :meth:`now` is the robot's clock (sim time in simulation). Frames: the eye camera
+    (the drone's front camera, the arm's wrist camera) with latest-frame semantics; inside
+    ``with rt.consume_frames():`` the skill acknowledges each frame with :meth:`frame_done`
+    (lockstep simulators wait for it).
+    """
+
+    def now(self) -> float: ...
+
+    async def sleep(self, duration_s: float, poll_s: float = 0.02) -> None: ...
+
+    # --- commands -------------------------------------------------------------------------
+    @property
+    def engaged(self) -> bool:
+        """Commands reach the robot (the drone is in offboard, the arm's stream runs)."""
+        ...
+
+    async def engage(self) -> None:
+        """Start commanding (drone: enter offboard; arm: start the twist stream)."""
+        ...
+
+    def command_twist(self, twist: Twist, source: str) -> None:
+        """The newest desired twist from a controller, in the frame of :meth:`servo_dof`
+        ("body_frd" for the drone, "camera" for the arm); raises ValueError if it is not."""
+        ...
+
+    def hold(self, source: str = "hold") -> None:
+        """Stay where you are (zero velocity), through the governor."""
+        ...
+
+    # --- what a controller needs ----------------------------------------------------------
+    def servo_dof(self) -> DofSpec:
+        """The DoF a controller solves in: ``multirotor4`` (drone), ``camera6`` (arm)."""
+        ...
+
+    def servo_attitude(self) -> np.ndarray | None:
+        """``R_level_body`` for a 4-DoF solve (the drone's roll/pitch); None for the arm."""
+        ...
+
+    def aux_frames(self) -> tuple[Frame, ...]:
+        """Fresh frames of the robot's other cameras (the arm's overhead view), for
+        multi-view foresight models; () when there are none."""
+        ...
+
+    # --- frames ---------------------------------------------------------------------------
+    async def next_frame(self, after_index: int = -1, timeout_s: float | None = None) -> Frame: ...
+
+    @property
+    def latest_frame(self) -> Frame | None: ...
+
+    def frame_done(self, frame: Frame) -> None: ...
+
+    def consume_frames(self) -> AbstractContextManager[Any]: ...
+
+    # --- faults, aborts, the end ----------------------------------------------------------
+    def check(self) -> None:
+        """Raise the pending abort, if any (skills call this in their loops)."""
+        ...
+
+    def fault(self, kind: str, detail: str) -> Exception:
+        """Record a fault and return it (as a FlightFault) for the caller to raise."""
+        ...
+
+    def clear_abort(self) -> None: ...
+
+    async def abortable(self, coro: Coroutine[Any, Any, T]) -> T: ...
+
+    async def safe_end(self) -> str:
+        """After a failed step: make the robot safe and say what was done."""
+        ...
+
+    async def outcome(self) -> dict[str, Any] | None:
+        """The simulator judge's verdict now (after the robot has settled), or None where
+        there is no judge (a real robot; the drone SITL's judge is read from its record)."""
+        ...
+
+
+@runtime_checkable
+class ArmSurface(RobotRuntime, Protocol):
+    """The extra a manipulator runtime offers arm-only skills (``grasp``)."""
+
+    def pose_base_cam(self) -> np.ndarray | None:
+        """``T_base_cam`` (4x4) of the wrist camera from the latest state, or None."""
+        ...
+
+    async def set_gripper(self, closed: bool, timeout_s: float = 3.0) -> bool:
+        """Command the gripper; True once the state reports it, False on timeout."""
+        ...
 
 
 @dataclass
@@ -31,19 +135,41 @@ class SkillResult:
 
 @dataclass
 class SkillContext:
-    rt: FlightRuntime
+    rt: Any  # a RobotRuntime (typed Any so the drone's own skills reach FlightRuntime's API)
     camera: Camera | None
     foresight: Foresight | None
     flightlog: FlightLog | None
     run: RunFolder | None
-    T_body_cam: np.ndarray
+    # The drone's camera mount. The runtime owns it (``FlightRuntime(T_body_cam=...)``);
+    # given here too, it must agree with the runtime's (checked).
+    T_body_cam: np.ndarray | None = None
     seed: int = 0
     foresight_timeout_s: float = 30.0  # one subgoal; longer -> the skill aborts (hold, land)
     # progress(skill=..., subgoal=..., pe=..., ...) -> None: the live display
     progress: Callable[..., None] = field(default=lambda **_: None)
 
+    def __post_init__(self) -> None:
+        mount = getattr(self.rt, "T_body_cam", None)
+        given = self.T_body_cam
+        if (
+            given is not None
+            and mount is not None
+            and not np.allclose(np.asarray(given), np.asarray(mount), atol=1e-9)
+        ):
+            raise ValueError(
+                "SkillContext.T_body_cam differs from the runtime's camera mount; pass "
+                "the mount to the runtime (FlightRuntime(T_body_cam=...))"
+            )
+
+    @property
+    def robot(self) -> RobotRuntime:
+        """The runtime, typed as the robot-agnostic surface."""
+        rt: RobotRuntime = self.rt
+        return rt
+
     @property
     def autopilot(self) -> Any:
+        """The drone's autopilot (drone skills only)."""
         return self.rt.autopilot
 
 

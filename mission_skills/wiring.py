@@ -2,7 +2,10 @@
 
 Backends are looked up by name; the few that need more than their mission options (the
 privileged oracle needs the simulator's door and Zenoh session) get it from a builder
-registered here, so the flight code never asks which backend it holds.
+registered here, so the flight code never asks which backend it holds. Builders are per
+mission kind (:data:`FORESIGHT_BUILDERS_BY_KIND`): ``oracle`` is the door oracle in a drone
+mission and the reach oracle in an arm mission, ``final-image`` the true final view of
+either.
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ from i2s_flight.frames import CameraMount
 from i2s_flight.link import keys
 from i2s_flight.registry import Registry
 from i2s_flight.types import Intrinsics
-from mission_skills.schema import CameraConfig, Mission
+from mission_skills.schema import AnyMission, CameraConfig, Mission
+from mission_skills.schema_arm import ArmMission
 
 log = logging.getLogger(__name__)
 
@@ -131,7 +135,7 @@ def _final_image(options: dict[str, Any], env: FlightEnv) -> Foresight:
 
 
 @FORESIGHT_BUILDERS.register("remote")
-def _remote(options: dict[str, Any], env: FlightEnv) -> Foresight:
+def _remote(options: dict[str, Any], env: Any) -> Foresight:
     """A foresight service over Zenoh (``i2s-flight foresight serve``). ``endpoint`` (or
     ``connect``/``listen`` lists, with ``mode`` and ``tls``) gives the backend its own session;
     without them it shares the mission's. ``request_timeout_s``: its deadline per subgoal
@@ -149,14 +153,75 @@ def _remote(options: dict[str, Any], env: FlightEnv) -> Foresight:
     return FORESIGHTS.create("remote", **opts)
 
 
-def build_foresight(
-    mission: Mission, env: FlightEnv, override: str | None = None
-) -> Foresight | None:
+# --- arms -------------------------------------------------------------------------------
+
+
+@dataclass
+class ArmEnv:
+    """Where an arm mission runs: the Zenoh session of its agent, the robot's name, and
+    whether the agent is a simulator (it answers the world query) and runs in lockstep."""
+
+    session: Any
+    robot: str = "xarm"
+    simulated: bool = True
+    lockstep: bool = False
+
+
+ARM_FORESIGHT_BUILDERS: Registry[Foresight] = Registry("arm foresight builder")
+
+
+@ARM_FORESIGHT_BUILDERS.register("oracle")
+def _reach_oracle(options: dict[str, Any], env: ArmEnv) -> Foresight:
+    if not env.simulated:
+        raise ValueError(
+            "foresight 'oracle' is privileged (simulator only); use ip2p or remote on a real arm"
+        )
+    from i2s_flight.foresight.oracle_reach import ReachOracle
+
+    return ReachOracle(session=env.session, robot=env.robot, **options)
+
+
+@ARM_FORESIGHT_BUILDERS.register("final-image")
+def _reach_final_image(options: dict[str, Any], env: ArmEnv) -> Foresight:
+    if "image" in options:
+        return FORESIGHTS.create("final-image", **options)
+    if not env.simulated:
+        raise ValueError(
+            "foresight 'final-image': give options.image (a goal image file) on a real arm"
+        )
+    from i2s_flight.foresight.oracle_reach import ReachFinalImage
+
+    return ReachFinalImage(session=env.session, robot=env.robot, **options)
+
+
+ARM_FORESIGHT_BUILDERS.register("remote")(_remote)
+
+FORESIGHT_BUILDERS_BY_KIND: dict[str, Registry[Foresight]] = {
+    "drone": FORESIGHT_BUILDERS,
+    "arm": ARM_FORESIGHT_BUILDERS,
+}
+"""Mission kind -> the builders of the foresights that need more than their options."""
+
+
+def build_arm_cameras(mission: ArmMission, env: ArmEnv) -> tuple[Camera, Camera | None]:
+    """The wrist camera (servoed on) and, if the mission reads it, the overhead camera:
+    the agent's streams ``i2s/<robot>/camera/{wrist,overhead}``. Lockstep acks are the
+    arm runtime's (JSON), not the camera's."""
+
+    def cam(name: str) -> Camera:
+        return CAMERAS.create("zenoh", vehicle=env.robot, camera=name, session=env.session)
+
+    return cam("wrist"), (cam("overhead") if mission.camera.overhead else None)
+
+
+def build_foresight(mission: AnyMission, env: Any, override: str | None = None) -> Foresight | None:
+    """The mission's foresight (or ``override``), through the builders of its kind."""
     if mission.foresight is None and override is None:
         return None
     name = override or (mission.foresight.backend if mission.foresight else "")
     options = dict(mission.foresight.options) if mission.foresight and not override else {}
     options.pop("timeout_s", None)
-    if name in FORESIGHT_BUILDERS:
-        return FORESIGHT_BUILDERS.create(name, options=options, env=env)
+    builders = FORESIGHT_BUILDERS_BY_KIND[mission.kind]
+    if name in builders:
+        return builders.create(name, options=options, env=env)
     return FORESIGHTS.create(name, **options)

@@ -169,3 +169,22 @@ async def imagine_checked(
     except Exception as e:
         raise ForesightError(f"foresight {name!r}: {type(e).__name__}: {e}") from e
     return check_subgoal(name, subgoal, observation)
+
+
+async def warm_up(foresight: Foresight) -> float:
+    """Load what a backend would otherwise load on its first ``imagine()`` (its optional
+    ``async load()``: ip2p's weights), so the first subgoal's deadline measures imagining,
+    not reading weights, and a broken model fails on the ground. Returns the seconds spent."""
+    load = getattr(foresight, "load", None)
+    if load is None or not asyncio.iscoroutinefunction(load):
+        return 0.0
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    try:
+        await load()
+    except ForesightError:
+        raise
+    except Exception as e:
+        name = getattr(foresight, "name", type(foresight).__name__)
+        raise ForesightError(f"foresight {name!r}: loading failed: {type(e).__name__}: {e}") from e
+    return loop.time() - t0

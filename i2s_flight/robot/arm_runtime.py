@@ -1,0 +1,506 @@
+"""The arm's runtime: one asyncio TaskGroup around the mission, like the drone's
+:class:`~i2s_flight.runtime.FlightRuntime`, over the arm agent's Zenoh link.
+
+Tasks:
+
+1. Twist stream: at a fixed rate (30 Hz, wall) it publishes the twist governor's output
+   (:func:`~i2s_flight.safety.govern_twist`) for the newest command, or the zero twist
+   (hold) when no fresh command exists, when the wrist camera or the state is stale, or
+   after a fault. A new command is also published at once (through the same governor),
+   so that in lockstep the simulator steps with the twist computed from the frame it
+   last sent. It is the only path to the agent's twist input.
+2. Watchdog: wrist camera stale (> 0.5 s; in lockstep 0.5 s of sim time, with a 10 s wall
+   backstop, as the drone's) or state stale -> hold and a fault; no state for
+   ``link_lost_s`` -> nothing more is sent and :class:`~i2s_flight.runtime.LinkLost` ends
+   the run.
+3. The wrist camera pump: the newest frame for the skill; in lockstep each frame is
+   acknowledged (``{"index": n}``) by the skill that handled it (``frame_done``), or by
+   the pump when no skill consumes frames, so the simulator never waits for nobody.
+4. The mission, as a coroutine handed to :meth:`ArmRuntime.run`.
+
+Time: :meth:`now` is the agent's clock from its state (sim time in lockstep, extrapolated
+on the wall between states in realtime); liveness is measured on the wall clock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import sys
+import time
+from collections.abc import Awaitable, Callable, Coroutine
+from contextlib import AbstractContextManager
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import numpy as np
+
+from i2s_flight.camera.base import Camera
+from i2s_flight.flightlog import FlightLog
+from i2s_flight.robot.arm_link import ArmLink
+from i2s_flight.robot.frame_feed import FrameFeed
+from i2s_flight.runtime import Aborted, FlightFault, LinkLost, StreamStats, _first_error
+from i2s_flight.safety import TwistLimits, govern_twist
+from i2s_flight.servo.dof import DofSpec
+from i2s_flight.types import Frame, Twist
+
+if sys.version_info >= (3, 11):
+    from asyncio import TaskGroup
+else:  # pragma: no cover - exercised on 3.10 only
+    from exceptiongroup import BaseExceptionGroup
+    from taskgroup import TaskGroup
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+#: Sources whose zero twist is a deliberate stop: a stale camera or state adds no fault.
+HOLD_SOURCES = ("hold", "abort", "skill_hold", "safe_end")
+
+
+@dataclass(frozen=True)
+class ArmRuntimeConfig:
+    twist_rate_hz: float = 30.0
+    camera_stale_s: float = 0.5
+    # "wall": wrist-frame age on the wall clock. "sim": on the agent's clock (lockstep: the
+    # simulator advances only as frames are acknowledged, so a starved CPU stalls camera
+    # and arm together and the wall clock would cry wolf; a camera that stops while the
+    # arm runs on still ages in sim time). The wall backstop catches a frozen simulator.
+    # The same rule as the drone's RuntimeConfig.camera_stale_clock.
+    camera_stale_clock: str = "wall"
+    camera_stale_backstop_s: float = 10.0
+    state_stale_s: float = 0.5
+    link_lost_s: float = 2.0
+    command_max_age_s: float = 0.5  # a command not refreshed for this long becomes a hold
+    watchdog_period_s: float = 0.05
+    telemetry_log_period_s: float = 0.2
+    first_frame_s: float = 3.0  # engage() waits this long for the first wrist frame
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.twist_rate_hz <= 100.0:
+            raise ValueError(
+                f"ArmRuntimeConfig.twist_rate_hz: expected 1..100 Hz, got {self.twist_rate_hz}"
+            )
+        if self.camera_stale_clock not in ("wall", "sim"):
+            raise ValueError(
+                "ArmRuntimeConfig.camera_stale_clock: expected wall or sim, "
+                f"got {self.camera_stale_clock!r}"
+            )
+        for name in (
+            "camera_stale_s",
+            "camera_stale_backstop_s",
+            "state_stale_s",
+            "link_lost_s",
+            "command_max_age_s",
+            "watchdog_period_s",
+            "telemetry_log_period_s",
+            "first_frame_s",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"ArmRuntimeConfig.{name}: must be > 0, got {v}")
+
+    @classmethod
+    def lockstep(cls) -> ArmRuntimeConfig:
+        """In lockstep the simulator pauses for the core: the camera's age is judged on
+        the sim clock; a live agent states at least once a second (its ack timeout)."""
+        return cls(camera_stale_clock="sim", state_stale_s=2.0, link_lost_s=3.0)
+
+
+class ArmRuntime:
+    """The arm's :class:`~mission_skills.skill.RobotRuntime` (and ``ArmSurface``).
+
+    ``link``: the agent's Zenoh link (opened here if it is not); ``wrist``: the eye camera,
+    started; ``overhead``: an optional second camera whose latest fresh frame goes with
+    every foresight observation; ``first_frame_index``: frames below it belong to an
+    earlier episode and are ignored.
+    """
+
+    def __init__(
+        self,
+        link: ArmLink,
+        wrist: Camera,
+        limits: TwistLimits,
+        *,
+        overhead: Camera | None = None,
+        flightlog: FlightLog | None = None,
+        config: ArmRuntimeConfig | None = None,
+        lockstep: bool = False,
+        first_frame_index: int = 0,
+        wall: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.link = link.open()
+        self.camera = wrist
+        self.overhead = overhead
+        self.limits = limits
+        self.log = flightlog
+        self.config = config or (ArmRuntimeConfig.lockstep() if lockstep else ArmRuntimeConfig())
+        self.lockstep = lockstep
+        self._wall = wall
+        self._cmd: tuple[Twist, str] | None = None
+        self._cmd_wall = -math.inf
+        self._last_sent: Twist | None = None
+        self._last_sent_t = -math.inf
+        # The slew reference: the last twist sent at an earlier robot time. Twists sent at
+        # the same robot time (lockstep: the sim waits) replace each other; the agent
+        # applies the last one for its next tick, so that is what must change slowly,
+        # by at most one tick's worth (``tick_s``, measured from the state's clock).
+        self._ref: Twist | None = None
+        self._ref_t = -math.inf
+        self._seq = 0
+        self._engaged = False
+        self._now = 0.0  # now() never goes back
+        self.faults: list[FlightFault] = []
+        self.camera_fault = self.state_fault = self.link_lost = False
+        self._abort = asyncio.Event()
+        self.abort_reason = ""
+        self.stream = StreamStats()
+        self.last_reasons: tuple[str, ...] = ()
+        self.feed = FrameFeed(wrist, self.frame_done, first_frame_index)
+        self._stopping = False
+        self.kicks = 0
+        self._state_t = -math.inf
+        self.tick_s = math.inf
+
+    # --- time -----------------------------------------------------------------------------
+    def now(self) -> float:
+        """The agent's clock (its latest state); 0 until a state arrives (its clock starts at
+        0; the wall clock is never mixed in: ``now()`` only ever goes forward)."""
+        st = self.link.state()
+        if st is not None and st.t_s > self._state_t:
+            if self._state_t > -math.inf:  # the agent's tick: its smallest clock step seen
+                self.tick_s = min(self.tick_s, st.t_s - self._state_t)
+            self._state_t = st.t_s
+        if st is None:
+            t = 0.0
+        elif self.lockstep:
+            t = st.t_s  # the simulator stands still while it waits for the core
+        else:
+            t = st.t_s + max(0.0, self._wall() - self.link.state_wall_s())
+        self._now = max(self._now, t)
+        return self._now
+
+    async def sleep(self, duration_s: float, poll_s: float = 0.02) -> None:
+        end = self.now() + duration_s
+        while self.now() < end:
+            self.check()
+            await asyncio.sleep(poll_s)
+
+    # --- commands -------------------------------------------------------------------------
+    @property
+    def engaged(self) -> bool:
+        return self._engaged
+
+    async def engage(self) -> None:
+        """Start the twist stream (with a hold), once the wrist camera delivers: commands
+        are only ever computed from fresh frames. CameraTimeout if none comes within
+        ``first_frame_s`` (a fresh subscription takes a moment to be routed)."""
+        if not self._engaged:
+            await self.next_frame(-1, timeout_s=self.config.first_frame_s)
+            self._engaged = True
+            self.hold("engage")
+            self._event("twist stream started")
+
+    def command_twist(self, twist: Twist, source: str) -> None:
+        """The newest desired camera twist; governed and published now and by the stream."""
+        if twist.frame != "camera":
+            raise ValueError(
+                f"ArmRuntime.command_twist: expected a camera twist, got {twist.frame!r}"
+            )
+        if not np.all(np.isfinite(twist.as_vector())):
+            raise ValueError(f"ArmRuntime.command_twist: non-finite twist {twist}")
+        self._cmd = (twist, source)
+        self._cmd_wall = self._wall()
+        self._send_one()
+
+    def hold(self, source: str = "hold") -> None:
+        self.command_twist(Twist.zero("camera"), source)
+
+    def _send_one(self) -> None:
+        """Govern the newest command and publish it (the stream and new commands)."""
+        if not self._engaged or self.link_lost:
+            return
+        cfg = self.config
+        fresh = self._cmd is not None and self._wall() - self._cmd_wall <= cfg.command_max_age_s
+        twist, source = (
+            self._cmd if fresh and self._cmd is not None else (Twist.zero(), "no_fresh_command")
+        )
+        stale = self.camera_fault or self.state_fault or self.camera_stale()[0]
+        stale = stale or self.link.state_age_s() > cfg.state_stale_s
+        if stale and source not in HOLD_SOURCES:
+            twist, source = Twist.zero(), "stale"
+        now = self.now()
+        if now > self._last_sent_t:
+            self._ref, self._ref_t = self._last_sent, self._last_sent_t
+        # The agent applies one twist per tick: the change allowed is per tick at most,
+        # however long ago the reference was sent (lockstep: whatever the wall timing).
+        dt = min(now - self._ref_t, self.tick_s)
+        sent, reasons = govern_twist(twist, self._ref, dt, self.limits)
+        self.link.publish_twist(sent, self._seq, now)
+        self._seq += 1
+        self._last_sent, self._last_sent_t, self.last_reasons = sent, now, reasons
+        self.stream.sent += 1
+        self.stream.clipped += bool(reasons)
+        self.stream.holds += not fresh
+        if self.log is not None:
+            self.log.write(
+                "setpoint",
+                t_s=now,
+                requested={"v_cam_m_s": twist.v_m_s, "w_cam_rad_s": twist.w_rad_s},
+                sent={"v_cam_m_s": sent.v_m_s, "w_cam_rad_s": sent.w_rad_s},
+                reasons=list(reasons),
+                clipped=bool(reasons),
+                source=source,
+                seq=self._seq - 1,
+                dt_s=dt,
+            )
+
+    # --- what a controller needs ----------------------------------------------------------
+    def servo_dof(self) -> DofSpec:
+        return DofSpec.camera6()
+
+    def servo_attitude(self) -> np.ndarray | None:
+        return None  # a 6-DoF solve needs no attitude
+
+    def aux_frames(self) -> tuple[Frame, ...]:
+        cam = self.overhead
+        cfg = self.config
+        limit_s = (
+            cfg.camera_stale_backstop_s if cfg.camera_stale_clock == "sim" else cfg.camera_stale_s
+        )
+        if cam is None or cam.is_stale(limit_s):
+            return ()
+        frame = cam.latest_nowait()
+        return () if frame is None else (frame,)
+
+    # --- the arm's extras (ArmSurface) ----------------------------------------------------
+    def pose_base_cam(self) -> np.ndarray | None:
+        st = self.link.state()
+        return None if st is None else st.T_base_cam.copy()
+
+    async def set_gripper(self, closed: bool, timeout_s: float = 3.0) -> bool:
+        self.link.publish_gripper(closed)
+        self._event(f"gripper {'close' if closed else 'open'} sent")
+        deadline = self._wall() + timeout_s
+        while self._wall() < deadline:
+            self.check()
+            st = self.link.state()
+            if st is not None and st.gripper_closed == closed:
+                return True
+            await asyncio.sleep(0.02)
+        return False
+
+    # --- frames ---------------------------------------------------------------------------
+    async def next_frame(self, after_index: int = -1, timeout_s: float | None = None) -> Frame:
+        """The newest wrist frame with an index above ``after_index`` (latest-frame
+        semantics); CameraTimeout after ``timeout_s`` (default: the stale limit)."""
+        cfg = self.config
+        if timeout_s is None:  # on the sim clock the wall wait is a backstop: a fault ends it
+            sim = cfg.camera_stale_clock == "sim"
+            timeout_s = cfg.camera_stale_backstop_s if sim else cfg.camera_stale_s
+        return await self.feed.next(after_index, timeout_s)
+
+    @property
+    def latest_frame(self) -> Frame | None:
+        return self.feed.latest
+
+    def frame_done(self, frame: Frame) -> None:
+        if self.lockstep and not self.link_lost:
+            self.link.ack(frame.index)
+
+    def consume_frames(self) -> AbstractContextManager[Any]:
+        return self.feed.consume()
+
+    # --- faults, aborts, the end ----------------------------------------------------------
+    def check(self) -> None:
+        if self._abort.is_set():
+            raise Aborted("abort", self.abort_reason)
+
+    def abort(self, reason: str) -> None:
+        if not self._abort.is_set():
+            self.abort_reason = reason
+            self._abort.set()
+            self.hold("abort")
+            self._event(f"abort: {reason}")
+
+    def clear_abort(self) -> None:
+        self._abort.clear()
+
+    async def abortable(self, coro: Coroutine[Any, Any, T]) -> T:
+        """Run ``coro`` until it finishes or an abort arrives (then it is cancelled)."""
+        self.check()
+        task = asyncio.ensure_future(coro)
+        waiter = asyncio.ensure_future(self._abort.wait())
+        try:
+            done, _ = await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
+            if task in done:
+                return task.result()
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+            raise Aborted("abort", self.abort_reason)
+        finally:
+            waiter.cancel()
+            if not task.done():
+                task.cancel()
+                await asyncio.gather(task, return_exceptions=True)
+
+    def fault(self, kind: str, detail: str) -> FlightFault:
+        f = FlightFault(kind, detail)
+        self.faults.append(f)
+        if self.log is not None:
+            self.log.fault(f"{kind}: {detail}")
+        log.warning("fault %s: %s", kind, detail)
+        return f
+
+    async def safe_end(self) -> str:
+        """Stop: the zero twist at once, kept up for a few frames so the agent applies it."""
+        if self.link_lost:
+            return "link lost: nothing sent"
+        self.clear_abort()
+        self.hold("safe_end")
+        await self.feed.later(2, timeout_s=0.5)
+        self.hold("safe_end")
+        return "stopped"
+
+    async def outcome(self) -> dict[str, Any] | None:
+        """The judge after the arm has settled: the verdict two wrist frames after the call
+        (the agent publishes the judge before the frame of the same tick)."""
+        if self.link.judge() is None:
+            return None
+        await self.feed.later(2, timeout_s=1.0)
+        judge = self.link.judge()
+        return None if judge is None else dict(judge)
+
+    # --- the tasks ------------------------------------------------------------------------
+    async def _twist_stream(self) -> None:
+        period = 1.0 / self.config.twist_rate_hz
+        next_wall = self._wall() + period
+        while True:
+            delay = next_wall - self._wall()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            now_wall = self._wall()
+            next_wall += period
+            if next_wall < now_wall:  # after a stall, resume instead of bursting
+                next_wall = now_wall + period
+            self._send_one()
+
+    def _kick(self) -> None:
+        """Lockstep, at the start: acknowledge the newest frame the agent announced (its
+        state's ``frame_index``). The simulator waits for that ack; the frame itself may
+        have gone out before this runtime's camera subscribed. (Never later: a frame that
+        is merely slow must not be acknowledged unseen, or the sim steps on without its
+        twist; a lost one costs the agent's own 1 s lockstep timeout.)"""
+        st = self.link.state()
+        if not self.lockstep or self.link_lost or st is None or st.frame_index < 0:
+            return
+        frame = self.feed.latest
+        newest = max(st.frame_index, frame.index if frame is not None else -1)
+        self.link.ack(newest)
+        self.kicks += 1
+
+    async def _watchdog(self) -> None:
+        cfg = self.config
+        next_telemetry = self._wall()
+        while True:
+            await asyncio.sleep(cfg.watchdog_period_s)
+            self._log_telemetry(next_telemetry)
+            if self._wall() >= next_telemetry:
+                next_telemetry = self._wall() + cfg.telemetry_log_period_s
+            if not self._engaged:
+                continue
+            state_age = self.link.state_age_s()
+            if state_age > cfg.link_lost_s and not self.link_lost:
+                self.link_lost = True
+                f = LinkLost(
+                    "link_lost", f"no arm state for {state_age:.2f} s (limit {cfg.link_lost_s} s)"
+                )
+                self.faults.append(f)
+                if self.log is not None:
+                    self.log.fault(str(f))
+                self.abort(str(f))
+                raise f
+            stale, why = self.camera_stale()
+            self.camera_fault = self._flag(
+                self.camera_fault, stale, why, "camera_stale", "wrist frame"
+            )
+            self.state_fault = self._flag(
+                self.state_fault,
+                state_age > cfg.state_stale_s,
+                f"no arm state for {state_age:.2f} s (limit {cfg.state_stale_s} s)",
+                "state_stale",
+                "arm state",
+            )
+            await self.feed.block(self.camera_fault)  # no frame handed out while stale
+
+    def camera_stale(self) -> tuple[bool, str]:
+        """(stale?, why) on the configured clock (see ``ArmRuntimeConfig.camera_stale_clock``)."""
+        cfg = self.config
+        wall_age = self.camera.age_s()
+        frame = self.feed.latest
+        if cfg.camera_stale_clock == "sim" and frame is not None and self.link.state() is not None:
+            if wall_age > cfg.camera_stale_backstop_s:
+                return (
+                    True,
+                    f"no wrist frame for {wall_age:.2f} s of wall time (backstop {cfg.camera_stale_backstop_s} s)",
+                )
+            sim_age = self.now() - frame.stamp_s
+            return sim_age > cfg.camera_stale_s, (
+                f"no wrist frame for {sim_age:.2f} s of sim time (limit {cfg.camera_stale_s} s)"
+            )
+        return wall_age > cfg.camera_stale_s, (
+            f"no wrist frame for {wall_age:.2f} s (limit {cfg.camera_stale_s} s)"
+        )
+
+    def _flag(self, flagged: bool, stale: bool, why: str, kind: str, what: str) -> bool:
+        if stale and not flagged:
+            self.hold(kind)
+            self.fault(kind, why)
+        elif not stale and flagged:
+            self._event(f"{what} back")
+        return stale
+
+    def _log_telemetry(self, due_wall: float) -> None:
+        st = self.link.state()
+        if self.log is None or st is None or self._wall() < due_wall:
+            return
+        self.log.write(
+            "telemetry",
+            t_s=st.t_s,
+            T_base_cam=st.T_base_cam,
+            gripper_closed=st.gripper_closed,
+            stopped=st.stopped,
+            safety=st.raw.get("safety", []),
+        )
+
+    async def run(self, main: Callable[[ArmRuntime], Awaitable[T]]) -> T:
+        """Run ``main(self)`` with the stream, the watchdog and the camera pump beside it."""
+        result: list[T] = []
+
+        async def body() -> None:
+            try:
+                result.append(await main(self))
+            finally:
+                self._stopping = True
+                if not self.link_lost:
+                    self.hold("hold")  # the last word is a stop
+                for task in (stream, dog, pump):
+                    task.cancel()
+
+        self._kick()
+        try:
+            async with TaskGroup() as tg:
+                stream = tg.create_task(self._twist_stream(), name="twist-stream")
+                dog = tg.create_task(self._watchdog(), name="watchdog")
+                pump = tg.create_task(
+                    self.feed.pump(lambda: self._stopping, self.fault, self._event),
+                    name="camera-pump",
+                )
+                tg.create_task(body(), name="mission")
+        except BaseExceptionGroup as group:
+            raise _first_error(group) from None
+        return result[0]
+
+    def _event(self, message: str) -> None:
+        if self.log is not None:
+            self.log.event(message)
+        log.info("%s", message)

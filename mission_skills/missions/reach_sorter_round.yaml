@@ -1,0 +1,81 @@
+# Reach: the round hole of a shape sorter, seen from above, the Imagine2Servo way (the paper's Algorithm 1 followed by a hard-coded grasp).
+#
+#   i2s-flight mission mission_skills/missions/reach_sorter_round.yaml --seed 3   # simulated xArm6
+#
+# The same skill that flies the drone through a door (door_cross.yaml) servoes the arm's
+# wrist camera to the pre-grasp pose, then the grasp skill closes the gripper and lifts.
+# Exit 0 when the simulator's judge says "reached" right after imagine_servo: within 3 cm
+# and 0.03 (quaternion-difference norm) of the expert pre-grasp camera pose, no collision.
+#
+# The whole file is validated before anything starts; an error names file:line, the field
+# and the value, e.g.
+#   reach_sorter_round.yaml:81: steps[1].grasp.speed_m_s: must be > 0, got -1.0
+# Unknown fields are errors. Units are in the names: _m metres, _m_s metres per second,
+# _rad_s radians per second, _s seconds, _hz per second.
+
+name: reach_sorter_round              # used in the run folder name: runs/<timestamp>_reach_sorter_round/
+description: >-
+  Reach the pre-grasp pose over the round hole of a shape sorter, seen from above: let the foresight imagine the views on the way
+  and servo the wrist camera through them (6 DoF), then close the gripper and lift.
+
+# The arm (robot: makes this an arm mission; a drone mission has vehicle:). "sim" starts
+# the simulated agent (i2s-flight agent xarm --sim) in its own process and talks to it
+# over loopback Zenoh; the command line's --connect tcp/HOST:PORT uses a running agent
+# instead (a simulator is reset to this task and --seed; a real arm is driven as it is).
+robot:
+  kind: xarm
+  connection: sim
+  task: sorter_round
+  name: xarm                    # Zenoh keys i2s/xarm/...
+  clock: lockstep               # the simulator waits for each wrist frame to be handled
+  rate_hz: 10                   # agent ticks per second: one frame, one twist step each
+
+# The subgoal generator. "oracle" renders the privileged simulator view a fixed step
+# further along the straight path to the expert pre-grasp pose (sim only, no model):
+# waypoints at most step_m apart in position and step_rad in rotation, the last one the
+# pre-grasp view itself. On a real arm use a trained model (backend: ip2p or remote).
+foresight:
+  backend: oracle
+  options: {step_m: 0.1, step_rad: 0.2}
+
+# The core's twist governor (i2s_flight/safety.py, govern_twist): every twist to the arm
+# passes it. Speeds are norms; the whole twist is scaled down, so its direction is kept.
+# The agent has its own limits (0.15 m/s, 0.5 rad/s, a workspace box, a command timeout).
+safety:
+  max_speed_m_s: 0.15
+  max_rate_rad_s: 0.5
+  max_accel_m_s2: 1.0           # how fast the commanded twist may change
+  max_ang_accel_rad_s2: 3.0
+
+# The wrist camera (the agent renders width x height; 96 px keeps a step short). Set
+# overhead: true to hand the overhead view to a multi-view foresight model too.
+camera:
+  width: 96
+  height: 96
+  overhead: false
+
+steps:
+  # 1. Algorithm 1: imagine a subgoal from the current view and the prompt, servo until
+  #    the photometric error is below eps_phi, imagine the next; stop when two successive
+  #    subgoals differ by less than eps_p (the oracle hands out the pre-grasp view again
+  #    once it is reached) or after subgoal_budget subgoals.
+  - skill: imagine_servo
+    prompt: "reach the round hole of the shape sorter"
+    eps_phi: 300                # sum((I - I*)^2) / (H * W), uint8 RGB, at 96 px; about
+                                # 1 cm and 0.02 from the pre-grasp pose in these scenes
+    eps_p: 50                   # successive-subgoal difference (same scale)
+    subgoal_budget: 8
+    servo_max_steps: 100        # control steps per subgoal before imagining the next
+    controller: rtvs            # the paper's controller, solving in the camera's 6 DoF
+    controller_options:
+      depth: "true"             # the simulator's depth image (a wrist RGB-D camera on a
+                                # real arm); "dfvs" estimates it from the flow instead
+      adaptive_horizon_value: 3 # the prediction horizon near the goal (control steps)
+      iterations: 10            # optimiser steps of the directional network per step
+      hidden: [128, 64]         # its layer widths (small: a step stays ~10 ms)
+    timeout_s: 60               # the whole step; on timeout the arm stops
+
+  # 2. The hard-coded skill: close the gripper, then lift straight up (base z).
+  - skill: grasp
+    lift_m: 0.05
+    speed_m_s: 0.03

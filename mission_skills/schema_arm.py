@@ -1,0 +1,190 @@
+"""Arm missions (a ``robot:`` section): reach a pre-grasp pose with ``imagine_servo``, then
+``grasp``. Validated like drone missions (errors name file:line, field and value); this
+module registers the kind with :mod:`mission_skills.schema`.
+
+What differs from a drone mission:
+
+- ``robot:`` instead of ``vehicle:``: the arm agent to talk to (``connection: sim`` starts
+  the simulated agent in its own process; ``tcp/HOST:PORT`` is a running agent's Zenoh
+  endpoint), the robot name on Zenoh, the simulated task and the clock.
+- ``safety:`` holds the 6-DoF twist governor's limits (:class:`~i2s_flight.safety.TwistLimits`).
+- ``camera:`` the wrist camera's image size, and whether the overhead camera is read too
+  (multi-view foresight models condition on it).
+- Steps: ``imagine_servo`` (the controller solves in the camera's 6 DoF) and ``grasp``.
+  A drone skill (takeoff, land, forward, ...) is refused, naming the kind it belongs to.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import typing
+from typing import Annotated, ClassVar, Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from i2s_flight.safety import TwistLimits, TwistLimitsError
+from mission_skills.schema import (
+    MISSION_KINDS,
+    SKILL_KINDS,
+    ForesightConfig,
+    ImagineServo,
+    Loc,
+    PosFloat,
+    PosInt,
+    _LocatedIssues,
+    _MissionBase,
+    _Model,
+    _Step,
+)
+
+SIM_CONNECTION = "sim"
+ROBOT_KINDS = ("xarm",)
+_TCP_RE = re.compile(r"^tcp/[A-Za-z0-9_.\-\[\]:]+:\d{1,5}$")
+RobotName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]+$")]
+TaskName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]+$")]
+
+
+class RobotConfig(_Model):
+    """The arm agent: which robot, where, which simulated task, which clock."""
+
+    kind: Literal["xarm"] = "xarm"
+    """The arm model (the agent's backend); only the xArm so far."""
+    connection: str = SIM_CONNECTION
+    """``sim``: start the simulated agent here (its own process, loopback Zenoh); or the
+    Zenoh endpoint of a running agent, ``tcp/HOST:PORT``. The command line's --connect
+    overrides it."""
+    task: TaskName | None = None
+    """The simulated reach task (red_cube, charger, window, sorter_round, stack_top);
+    the agent is reset to it with the run's seed. Needed with ``connection: sim``."""
+    name: RobotName = "xarm"
+    """The robot's name on Zenoh: keys ``i2s/<name>/...``."""
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    """``lockstep``: the simulator waits for the core to handle each wrist frame (sim only);
+    ``realtime``: the agent runs on the wall clock (always, on a real arm)."""
+    rate_hz: Annotated[float, Field(gt=0, le=1000)] = 30.0
+    """The agent's control rate (ticks per second of its clock: one wrist frame, one twist
+    applied per tick). The embedded simulated agent runs at it; a running agent has its own."""
+    connect_timeout_s: PosFloat = 30.0
+
+    @field_validator("connection")
+    @classmethod
+    def _connection(cls, v: str) -> str:
+        if v != SIM_CONNECTION and not _TCP_RE.match(v):
+            raise ValueError(
+                "expected 'sim' (start the simulated agent) or the agent's Zenoh endpoint "
+                f"tcp/HOST:PORT (e.g. tcp/127.0.0.1:7447), got {v!r}"
+            )
+        return v
+
+    @model_validator(mode="after")
+    def _sim_needs_task(self) -> RobotConfig:
+        if self.connection == SIM_CONNECTION and self.task is None:
+            raise _LocatedIssues(
+                [(("task",), "connection: sim needs a task (e.g. task: red_cube)")]
+            )
+        return self
+
+
+class TwistSafetyOverrides(_Model):
+    """Any :class:`i2s_flight.safety.TwistLimits` field; the rest keep their defaults."""
+
+    max_speed_m_s: PosFloat | None = None
+    max_rate_rad_s: PosFloat | None = None
+    max_accel_m_s2: PosFloat | None = None
+    max_ang_accel_rad_s2: PosFloat | None = None
+
+    def limits(self, base: TwistLimits | None = None) -> TwistLimits:
+        """``base`` (default: the governor's defaults) with these overrides applied."""
+        return dataclasses.replace(base or TwistLimits(), **self.model_dump(exclude_none=True))
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TwistSafetyOverrides:
+        try:
+            self.limits()
+        except TwistLimitsError as e:
+            raise _LocatedIssues([((e.field,), f"{e.expected}, got {e.value!r}")]) from None
+        return self
+
+
+class ArmCameraConfig(_Model):
+    """The wrist camera (the one servoed on) and the overhead camera."""
+
+    width: PosInt = 96
+    height: PosInt = 96
+    overhead: bool = False
+    """Also read the overhead camera: its latest frame goes to the foresight with every
+    observation (``Observation.aux_frames``), for multi-view models."""
+
+    @model_validator(mode="after")
+    def _square(self) -> ArmCameraConfig:
+        if self.width != self.height:
+            raise _LocatedIssues(
+                [(("height",), f"the agent renders square images: expected {self.width}, "
+                  f"got {self.height}")]
+            )  # fmt: skip
+        return self
+
+
+class Grasp(_Step):
+    """Close the gripper, then lift ``lift_m`` straight up (base z) at ``speed_m_s``."""
+
+    skill: Literal["grasp"]
+    lift_m: Annotated[float, Field(ge=0)] = 0.05
+    speed_m_s: PosFloat = 0.03
+    gripper_timeout_s: PosFloat = 3.0
+    """How long the gripper may take to report closed."""
+    timeout_s: PosFloat | None = None
+    """None: twice the lift time plus the gripper timeout plus 5 s."""
+
+    @property
+    def effective_timeout_s(self) -> float:
+        if self.timeout_s is not None:
+            return self.timeout_s
+        return 2.0 * self.lift_m / self.speed_m_s + self.gripper_timeout_s + 5.0
+
+
+ArmStep = Annotated[ImagineServo | Grasp, Field(discriminator="skill")]
+ARM_SKILLS: dict[str, type[_Step]] = {"imagine_servo": ImagineServo, "grasp": Grasp}
+"""Skill name -> its step model, for arm missions."""
+
+
+class ArmMission(_MissionBase):
+    """A validated arm mission (see the module docstring)."""
+
+    kind: ClassVar[str] = "arm"
+    skills: ClassVar[dict[str, type[_Step]]] = ARM_SKILLS
+
+    robot: RobotConfig
+    foresight: ForesightConfig | None = None
+    safety: TwistSafetyOverrides = Field(default_factory=TwistSafetyOverrides)
+    camera: ArmCameraConfig = Field(default_factory=ArmCameraConfig)
+    steps: Annotated[list[ArmStep], Field(min_length=1)]
+
+    @property
+    def limits(self) -> TwistLimits:
+        """The twist governor's limits (defaults with ``safety:`` applied)."""
+        return self.safety.limits()
+
+    @model_validator(mode="after")
+    def _check_meaning(self) -> ArmMission:
+        issues = list(self._meaning_issues())
+        if issues:
+            raise _LocatedIssues(issues)
+        return self
+
+    def _meaning_issues(self) -> typing.Iterator[tuple[Loc, str]]:
+        lim = self.limits
+        for i, step in enumerate(self.steps):
+            at: Loc = ("steps", i, step.skill)
+            if isinstance(step, ImagineServo) and self.foresight is None:
+                yield at, "needs a 'foresight:' section (backend: ..., options: ...) in the mission"
+            if isinstance(step, Grasp) and step.speed_m_s > lim.max_speed_m_s:
+                yield (
+                    (*at, "speed_m_s"),
+                    f"exceeds safety.max_speed_m_s ({lim.max_speed_m_s:g}), got {step.speed_m_s!r}",
+                )
+
+
+MISSION_KINDS["robot"] = ArmMission
+SKILL_KINDS["arm"] = ("an arm mission (robot:)", ARM_SKILLS)
