@@ -60,6 +60,9 @@ async def _fly_to(
         await asyncio.sleep(TICK_S)
 
 
+ARM_TIMEOUT_S = 10.0
+
+
 class Takeoff:
     name = "takeoff"
 
@@ -69,7 +72,9 @@ class Takeoff:
     async def run(self, ctx: SkillContext) -> SkillResult:
         ap = ctx.autopilot
         if not ap.telemetry().armed:
-            await ap.arm()
+            # The armed state arrives with a HEARTBEAT after the ACK; on a loaded companion
+            # computer (or CI box) 5 s was seen to run out.
+            await ap.arm(timeout_s=ARM_TIMEOUT_S)
         await ap.takeoff(self.step.alt_m, timeout_s=self.step.timeout_s)
         await ctx.rt.enter_offboard()
         return SkillResult(True, f"at {ap.telemetry().height_m:.2f} m")

@@ -37,7 +37,9 @@ log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_LINK_LOST = 0, 1, 2, 3
 SITL_CONNECTION = "sitl"
-LOCKSTEP_CAMERA_STALE_S = 0.5  # of sim time (RuntimeConfig.camera_stale_clock)
+# Wall time. The sim-clock judgement (RuntimeConfig.camera_stale_clock="sim") failed CI
+# flights (MAVSDK's attitude stamps, a fault right at a skill's start), so it is opt-in.
+LOCKSTEP_CAMERA_STALE_S = 1.0
 
 
 @dataclass
@@ -299,9 +301,9 @@ async def _fly_async(
         if foresight is not None:
             await warm_up(foresight)  # weights load on the ground, not in the first subgoal
         # In lockstep the simulator pauses for the app, so frames arrive as fast as both
-        # sides manage together: camera staleness is judged on the sim clock there.
+        # sides manage together: the wall-clock staleness limit is relaxed there only.
         runtime_cfg = (
-            RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S, camera_stale_clock="sim")
+            RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S)
             if env.lockstep
             else RuntimeConfig()
         )

@@ -109,8 +109,22 @@ class Relay:
     def close(self) -> None:
         # Subscribers first (no callback runs on afterwards), then their publishers.
         self._closing = True
-        for part in (*self._subs, *self._pubs):
+        for sub in self._subs:
+            _undeclare(sub)
+        time.sleep(0.05)  # a callback already running finishes its put
+        for pub in self._pubs:
+            _undeclare(pub)
+
+
+def _undeclare(part: Any) -> None:
+    """Zenoh refuses ("Already borrowed") while another thread is inside the object."""
+    for _ in range(50):
+        try:
             part.undeclare()
+            return
+        except RuntimeError:
+            time.sleep(0.01)
+    part.undeclare()
 
 
 @contextmanager

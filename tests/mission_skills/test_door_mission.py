@@ -2,20 +2,17 @@
 SITL (its own process, lockstep), through real MAVLink and real Zenoh.
 
 CI flies a 128x128-camera copy of the shipped mission (the shipped one uses the paper's
-256x256; ``-m slow`` flies that one too) so the whole set stays within a few minutes: the
-module's flights go through the real ``i2s-flight mission`` CLI, two at a time (each in
-its own process with its own SITL in lockstep, so load changes timing, not outcomes).
+256x256; ``-m slow`` flies that one too) so the whole set stays within a few minutes. The
+same mission through MAVSDK, in the ArduPilot dialect and with the two baselines is
+``-m slow`` (the backends' own flights, tests/autopilot and tests/sitl, stay in CI; the
+evaluation flies the baselines). Flights run one at a time: flown two at a time, seeds
+that cross alone failed (a cause to find; wall-clock limits in the app are suspects).
 """
 
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
 
 import pytest
 import yaml
@@ -25,15 +22,6 @@ from mission_skills.schema import MISSIONS_DIR
 
 SHIPPED = MISSIONS_DIR / "door_cross.yaml"
 SEEDS = (0, 1, 2, 3, 4)
-CLI = "from i2s_flight.cli import main; main()"
-#: The CI flights: the oracle on every seed, then the other autopilot paths and baselines.
-FLIGHTS: dict[str, tuple[int, list[str]]] = {
-    **{f"oracle-{s}": (s, []) for s in SEEDS},
-    "mavsdk": (SEEDS[1], ["--autopilot", "mavsdk"]),
-    "ardupilot": (SEEDS[2], ["--sitl-autopilot", "ardupilot"]),
-    "final-image-rtvs": (SEEDS[3], ["--foresight", "final-image", "--controller", "rtvs"]),
-    "final-image-cam-axis": (SEEDS[3], ["--foresight", "final-image", "--controller", "cam-axis"]),
-}
 
 
 def _mission_copy(tmp: Path, size: int) -> Path:
@@ -67,36 +55,13 @@ def ci_mission(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _mission_copy(tmp_path_factory.mktemp("missions"), 128)
 
 
-def _fly_cli(mission: Path, out: Path, seed: int, args: list[str], slot: int) -> dict[str, Any]:
-    # Each parallel slot picks SITL instances from its own range.
-    env = {**os.environ, "I2S_SITL_INSTANCES": f"{20 + 10 * slot}-{29 + 10 * slot}"}
-    cmd = [sys.executable, "-c", CLI, "mission", str(mission), "--seed", str(seed)]
-    cmd += ["--out", str(out), "--no-live", "--no-plots", *args]
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
-    runs = sorted(p for p in out.iterdir() if p.is_dir()) if out.is_dir() else []
-    assert runs, f"no run folder (exit {r.returncode}): {r.stderr[-2000:]}"
-    summary: dict[str, Any] = json.loads((runs[-1] / "summary.json").read_text())
-    assert summary["exit_code"] == r.returncode, r.stderr[-2000:]
-    return summary
-
-
 @pytest.fixture(scope="module")
-def flights(ci_mission: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
+def oracle_runs(ci_mission: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[int, dict]:
     out = tmp_path_factory.mktemp("runs")
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        futures = {
-            name: pool.submit(_fly_cli, ci_mission, out / name, seed, args, i % 2)
-            for i, (name, (seed, args)) in enumerate(FLIGHTS.items())
-        }
-        return {name: f.result() for name, f in futures.items()}
+    return {seed: _fly(ci_mission, out / f"seed{seed}", seed=seed) for seed in SEEDS}
 
 
-@pytest.fixture(scope="module")
-def oracle_runs(flights: dict[str, dict]) -> dict[int, dict]:
-    return {s: flights[f"oracle-{s}"] for s in SEEDS}
-
-
-@pytest.mark.timeout(1500)  # the fixture flies every CI flight of the module
+@pytest.mark.timeout(1200)  # the fixture flies all five seeds
 def test_oracle_crosses_the_door_in_at_least_four_of_five_seeds(
     oracle_runs: dict[int, dict],
 ) -> None:
@@ -126,30 +91,33 @@ def test_every_setpoint_of_a_flight_is_logged_with_the_governor(
     assert len(records) == summary["setpoints_sent"] > 100
 
 
-@pytest.mark.timeout(1500)
-def test_mavsdk_backend_flies_the_mission(flights: dict[str, dict]) -> None:
-    r = flights["mavsdk"]
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_mavsdk_backend_flies_the_mission(ci_mission: Path, tmp_path: Path) -> None:
+    r = _fly(ci_mission, tmp_path, seed=SEEDS[1], autopilot="mavsdk")
     assert r["outcome"] == "crossed", r.get("failure") or r.get("report")
     assert r["exit_code"] == EXIT_OK
 
 
-@pytest.mark.timeout(1500)
-def test_ardupilot_dialect_flies_the_mission(flights: dict[str, dict]) -> None:
-    r = flights["ardupilot"]
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_ardupilot_dialect_flies_the_mission(ci_mission: Path, tmp_path: Path) -> None:
+    r = _fly(ci_mission, tmp_path, seed=SEEDS[2], sitl_autopilot="ardupilot")
     assert r["outcome"] == "crossed", r.get("failure") or r.get("report")
     assert r["exit_code"] == EXIT_OK
 
 
-@pytest.mark.timeout(1500)
+@pytest.mark.slow
+@pytest.mark.timeout(600)
 @pytest.mark.parametrize(
     ("foresight", "controller"), [("final-image", "rtvs"), ("final-image", "cam-axis")]
 )
 def test_baselines_run_through_the_same_machinery(
-    flights: dict[str, dict], foresight: str, controller: str
+    ci_mission: Path, tmp_path: Path, foresight: str, controller: str
 ) -> None:
     """The paper's RTVS-with-the-true-final-image and Cam-Axis baselines: their success may
     be low (reported, not asserted); they must fly the mission and end on the ground."""
-    r = flights[f"{foresight}-{controller}"]
+    r = _fly(ci_mission, tmp_path, seed=SEEDS[3], foresight=foresight, controller=controller)
     print(f"\nbaseline {controller}+{foresight}: outcome={r['outcome']} exit={r['exit_code']}")
     assert r["outcome"] in ("crossed", "collision", "running", "out_of_bounds")
     assert r["exit_code"] in (0, 1)

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
 from manipulation.tasks import get_task
 from mission_skills.embedded_agent import PORTS_ENV, EmbeddedAgent, agent_options
@@ -119,10 +120,15 @@ def test_the_cli_starts_its_agent_and_reaches(tmp_path: Path) -> None:
 @pytest.mark.timeout(120)
 def test_sigint_during_the_servo_stops_the_arm_and_exits_1(tmp_path: Path) -> None:
     env = dict(os.environ, **{PORTS_ENV: "18070-18079"})
-    mission = MISSIONS_DIR / "reach_window.yaml"
+    # A slow copy of the mission, so the reach cannot end before the signal lands.
+    data = yaml.safe_load((MISSIONS_DIR / "reach_window.yaml").read_text())
+    data["safety"]["max_speed_m_s"] = 0.03
+    data["safety"]["max_rate_rad_s"] = 0.1
+    mission = tmp_path / "reach_window_slow.yaml"
+    mission.write_text(yaml.safe_dump(data, sort_keys=False))
     cmd = [sys.executable, "-m", "i2s_flight.cli", "mission", str(mission), "--seed", "1"]
     proc = subprocess.Popen(
-        [*cmd, "--no-live", "--no-plots", "--out", str(tmp_path)],
+        [*cmd, "--no-live", "--no-plots", "--out", str(tmp_path / "runs")],
         cwd=ROOT,
         env=env,
         stdout=subprocess.PIPE,
@@ -143,7 +149,7 @@ def test_sigint_during_the_servo_stops_the_arm_and_exits_1(tmp_path: Path) -> No
             proc.kill()
     text = "".join(lines) + out
     assert proc.returncode == EXIT_FAILED, text[-3000:]
-    s = _summary(tmp_path)
+    s = _summary(tmp_path / "runs")
     assert "SIGINT" in s["report"]["failure"] and s["report"]["safe_end"] == "stopped", s["report"]
 
 
