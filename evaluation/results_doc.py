@@ -30,11 +30,11 @@ def _section(folder: Path, page: Path) -> str:
     except (OSError, ValueError, KeyError) as e:
         raise ValueError(f"{folder}: unreadable eval.json/results.json ({e})") from e
     seeds = results.get("seeds", [])
-    methods = ",".join(ident.get("methods", {}).values())
+    methods, options = _command_methods(list(ident.get("methods", {}).values()))
     size = f" --size {ident['size']}" if ident.get("size") else ""
     task = ident.get("task", "door")
     cmd = (
-        f"i2s-flight eval {task} --seeds {_seed_text(seeds)} --methods {methods}{size} "
+        f"i2s-flight eval {task} --seeds {_seed_text(seeds)} --methods {methods}{options}{size} "
         f"--out {folder.name}"
     )
     lines = [f"## {folder.name}", "", "```sh", cmd, "```", "", table_path.read_text().strip(), ""]
@@ -48,6 +48,19 @@ def _section(folder: Path, page: Path) -> str:
             lines.append(f"![{p.stem}]({rel.as_posix()})")
         lines.append("")
     return "\n".join(lines)
+
+
+def _command_methods(specs: list[str]) -> tuple[str, str]:
+    """Method specs as shown in tables ("ip2p:DIR (steps=50)") back to command arguments:
+    ``--methods`` and ``--method-option`` items."""
+    names, opts = [], []
+    for spec in specs:
+        base, sep, shown = spec.partition(" (")
+        names.append(base)
+        if sep:
+            kind = base.partition(":")[0]
+            opts += [f" --method-option {kind}.{kv.strip()}" for kv in shown.rstrip(")").split(",")]
+    return ",".join(names), "".join(opts)
 
 
 def _seed_text(seeds: Sequence[int]) -> str:

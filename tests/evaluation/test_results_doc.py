@@ -41,3 +41,12 @@ def test_page_from_a_results_folder(tmp_path: Path) -> None:
 def test_a_folder_without_results_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no table.md"):
         write_results_doc([tmp_path], tmp_path / "r.md")
+
+
+def test_method_options_come_back_as_command_arguments() -> None:
+    from evaluation.results_doc import _command_methods
+
+    assert _command_methods(["oracle", "ip2p:m/model (image_guidance=1.5, steps=50)"]) == (
+        "oracle,ip2p:m/model",
+        " --method-option ip2p.image_guidance=1.5 --method-option ip2p.steps=50",
+    )
