@@ -22,7 +22,7 @@ import logging
 import math
 import sys
 import time
-from collections.abc import Awaitable, Callable, Coroutine
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -30,6 +30,12 @@ import numpy as np
 
 from i2s_flight.autopilot.base import Autopilot, AutopilotError, Telemetry
 from i2s_flight.camera.base import Camera, CameraError, CameraTimeout
+
+# FlightFault, LinkLost and Aborted are part of this module's API (re-exported).
+from i2s_flight.fault_scope import Aborted as Aborted
+from i2s_flight.fault_scope import FaultScope
+from i2s_flight.fault_scope import FlightFault as FlightFault
+from i2s_flight.fault_scope import LinkLost as LinkLost
 from i2s_flight.flightlog import FlightLog
 from i2s_flight.frames import CameraMount, euler_to_matrix, quat_to_matrix
 from i2s_flight.safety import GovernorResult, SafetyLimits, VehicleSnapshot, govern
@@ -84,23 +90,6 @@ class RuntimeConfig:
                 raise ValueError(f"RuntimeConfig.{name}: must be > 0, got {v}")
 
 
-class FlightFault(RuntimeError):
-    """A fault that ends the current skill: the runner holds, then lands."""
-
-    def __init__(self, kind: str, detail: str) -> None:
-        super().__init__(f"{kind}: {detail}")
-        self.kind = kind
-        self.detail = detail
-
-
-class LinkLost(FlightFault):
-    """No autopilot heartbeat for longer than ``heartbeat_lost_s``: nothing more is sent."""
-
-
-class Aborted(FlightFault):
-    """The operator (SIGINT) or a watchdog asked to abort the mission."""
-
-
 @dataclass
 class StreamStats:
     sent: int = 0
@@ -109,7 +98,7 @@ class StreamStats:
     holds: int = 0
 
 
-class FlightRuntime:
+class FlightRuntime(FaultScope):
     def __init__(
         self,
         autopilot: Autopilot,
@@ -133,11 +122,9 @@ class FlightRuntime:
         self._cmd_wall = -math.inf
         self._last_sent: BodyVelocityCommand | None = None
         self._offboard = False
-        self.faults: list[FlightFault] = []
+        self._init_fault_scope()
         self.camera_fault = False
         self.link_lost = False
-        self._abort = asyncio.Event()
-        self.abort_reason = ""
         self.stream = StreamStats()
         self._keep_intervals = keep_intervals
         self.last_result: GovernorResult | None = None
@@ -313,50 +300,6 @@ class FlightRuntime:
             self._event("camera ended: no more frames")
             return
 
-    # --- faults and aborts ------------------------------------------------------------
-    def check(self) -> None:
-        """Raise the pending abort, if any (skills call this in their loops)."""
-        if self._abort.is_set():
-            raise Aborted("abort", self.abort_reason)
-
-    def abort(self, reason: str) -> None:
-        if not self._abort.is_set():
-            self.abort_reason = reason
-            self._abort.set()
-            self.hold("abort")
-            self._event(f"abort: {reason}")
-
-    def clear_abort(self) -> None:
-        self._abort.clear()
-
-    async def abortable(self, coro: Coroutine[Any, Any, T]) -> T:
-        """Run ``coro`` until it finishes or an abort arrives (then it is cancelled)."""
-        self.check()
-        task = asyncio.ensure_future(coro)
-        # Whatever way this ends (abort, outer cancel), the skill's exception is retrieved.
-        task.add_done_callback(_retrieve)
-        waiter = asyncio.ensure_future(self._abort.wait())
-        try:
-            done, _ = await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
-            if task in done:
-                return task.result()
-            task.cancel()
-            await asyncio.gather(task, return_exceptions=True)
-            raise Aborted("abort", self.abort_reason)
-        finally:
-            waiter.cancel()
-            if not task.done():
-                task.cancel()
-                await asyncio.gather(task, return_exceptions=True)
-
-    def fault(self, kind: str, detail: str) -> FlightFault:
-        f = FlightFault(kind, detail)
-        self.faults.append(f)
-        if self.log is not None:
-            self.log.fault(f"{kind}: {detail}")
-        log.warning("fault %s: %s", kind, detail)
-        return f
-
     # --- telemetry for the governor ---------------------------------------------------
     def snapshot(self) -> VehicleSnapshot | None:
         t: Telemetry = self.autopilot.telemetry()
@@ -529,8 +472,3 @@ class _Consumer:
 
     def __exit__(self, *exc: object) -> None:
         self.rt._consumers -= 1
-
-
-def _retrieve(task: asyncio.Future[Any]) -> None:
-    if not task.cancelled() and task.exception() is not None:
-        log.debug("skill ended with %r", task.exception())

@@ -9,7 +9,6 @@ for that line.
 from __future__ import annotations
 
 import logging
-import os
 import signal
 import threading
 from dataclasses import dataclass, field
@@ -20,6 +19,7 @@ from i2s_flight.registry import Registry
 from manipulation.agent import DEFAULT_AGENT_ENDPOINT, ArmAgent
 from manipulation.agent_safety import AgentLimits
 from manipulation.arm import Arm, ArmError
+from sitl.runner import process_alive  # the same parent check as `i2s-flight sitl`
 
 log = logging.getLogger("manipulation.agent")
 
@@ -177,7 +177,7 @@ def run_agent(opts: AgentOptions) -> int:
     code = 0
     try:
         while not stop.wait(0.1):
-            if opts.parent_pid is not None and not parent_alive(opts.parent_pid):
+            if opts.parent_pid is not None and not process_alive(opts.parent_pid):
                 log.warning("agent: parent process %d is gone; stopping", opts.parent_pid)
                 break
             if not agent.running:
@@ -192,14 +192,3 @@ def run_agent(opts: AgentOptions) -> int:
     if code == 0:
         log.info("agent: stopped cleanly (%s)", agent.status_line())
     return code
-
-
-def parent_alive(pid: int) -> bool:
-    """Whether process ``pid`` exists (the same check as ``i2s-flight sitl``'s)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True

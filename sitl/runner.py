@@ -75,7 +75,7 @@ def run_sitl(
     try:
         last = time.monotonic()
         while not stop.wait(0.2):
-            if parent_pid is not None and not _alive(parent_pid):
+            if parent_pid is not None and not process_alive(parent_pid):
                 console.print(f"sitl: parent process {parent_pid} is gone; stopping")
                 break
             if sim.error is not None:
@@ -99,7 +99,8 @@ def run_sitl(
     return 0
 
 
-def _alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (a parent that is gone stops its child)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

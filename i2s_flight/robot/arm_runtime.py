@@ -29,7 +29,7 @@ import logging
 import math
 import sys
 import time
-from collections.abc import Awaitable, Callable, Coroutine
+from collections.abc import Awaitable, Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -37,10 +37,11 @@ from typing import Any, TypeVar
 import numpy as np
 
 from i2s_flight.camera.base import Camera
+from i2s_flight.fault_scope import FaultScope, LinkLost
 from i2s_flight.flightlog import FlightLog
 from i2s_flight.robot.arm_link import ArmLink
 from i2s_flight.robot.frame_feed import FrameFeed
-from i2s_flight.runtime import Aborted, FlightFault, LinkLost, StreamStats, _first_error
+from i2s_flight.runtime import StreamStats, _first_error
 from i2s_flight.safety import TwistLimits, govern_twist
 from i2s_flight.servo.dof import DofSpec
 from i2s_flight.types import Frame, Twist
@@ -106,7 +107,7 @@ class ArmRuntimeConfig:
         return cls(camera_stale_clock="sim", state_stale_s=2.0, link_lost_s=3.0)
 
 
-class ArmRuntime:
+class ArmRuntime(FaultScope):
     """The arm's :class:`~mission_skills.skill.RobotRuntime` (and ``ArmSurface``).
 
     ``link``: the agent's Zenoh link (opened here if it is not); ``wrist``: the eye camera,
@@ -149,10 +150,8 @@ class ArmRuntime:
         self._seq = 0
         self._engaged = False
         self._now = 0.0  # now() never goes back
-        self.faults: list[FlightFault] = []
+        self._init_fault_scope()
         self.camera_fault = self.state_fault = self.link_lost = False
-        self._abort = asyncio.Event()
-        self.abort_reason = ""
         self.stream = StreamStats()
         self.last_reasons: tuple[str, ...] = ()
         self.feed = FrameFeed(wrist, self.frame_done, first_frame_index)
@@ -311,46 +310,6 @@ class ArmRuntime:
         return self.feed.consume()
 
     # --- faults, aborts, the end ----------------------------------------------------------
-    def check(self) -> None:
-        if self._abort.is_set():
-            raise Aborted("abort", self.abort_reason)
-
-    def abort(self, reason: str) -> None:
-        if not self._abort.is_set():
-            self.abort_reason = reason
-            self._abort.set()
-            self.hold("abort")
-            self._event(f"abort: {reason}")
-
-    def clear_abort(self) -> None:
-        self._abort.clear()
-
-    async def abortable(self, coro: Coroutine[Any, Any, T]) -> T:
-        """Run ``coro`` until it finishes or an abort arrives (then it is cancelled)."""
-        self.check()
-        task = asyncio.ensure_future(coro)
-        waiter = asyncio.ensure_future(self._abort.wait())
-        try:
-            done, _ = await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
-            if task in done:
-                return task.result()
-            task.cancel()
-            await asyncio.gather(task, return_exceptions=True)
-            raise Aborted("abort", self.abort_reason)
-        finally:
-            waiter.cancel()
-            if not task.done():
-                task.cancel()
-                await asyncio.gather(task, return_exceptions=True)
-
-    def fault(self, kind: str, detail: str) -> FlightFault:
-        f = FlightFault(kind, detail)
-        self.faults.append(f)
-        if self.log is not None:
-            self.log.fault(f"{kind}: {detail}")
-        log.warning("fault %s: %s", kind, detail)
-        return f
-
     async def safe_end(self) -> str:
         """Stop: the zero twist at once, kept up for a few frames so the agent applies it."""
         if self.link_lost:
