@@ -140,7 +140,9 @@ def test_sigint_during_the_servo_stops_the_arm_and_exits_1(tmp_path: Path) -> No
         assert proc.stdout is not None
         for line in proc.stdout:
             lines.append(line)
-            if "servoing" in line:
+            # The stream starts as the servo does; the throttled progress lines (one per 2 s
+            # of wall time) can miss a reach that is over in two seconds.
+            if "twist stream started" in line:
                 proc.send_signal(signal.SIGINT)
                 break
         out, _ = proc.communicate(timeout=60)
