@@ -12,7 +12,7 @@ EXTRAS  ?= sim,ml,plots,dev
 SEED    ?= 7
 PYTEST_ARGS ?=
 
-.PHONY: fly test test-slow lint bench install clean
+.PHONY: fly test test-flights test-slow lint bench install clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -28,6 +28,10 @@ fly: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+# The many-episode mission suites (minutes of flying): CI runs them after `make test`.
+test-flights: $(STAMP)
+	$(BIN)/python -m pytest -q -m 'flight and not slow' $(PYTEST_ARGS)
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow $(PYTEST_ARGS)

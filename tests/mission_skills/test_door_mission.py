@@ -61,6 +61,7 @@ def oracle_runs(ci_mission: Path, tmp_path_factory: pytest.TempPathFactory) -> d
     return {seed: _fly(ci_mission, out / f"seed{seed}", seed=seed) for seed in SEEDS}
 
 
+@pytest.mark.flight
 @pytest.mark.timeout(1200)  # the fixture flies all five seeds
 def test_oracle_crosses_the_door_in_at_least_four_of_five_seeds(
     oracle_runs: dict[int, dict],
@@ -80,6 +81,7 @@ def test_oracle_crosses_the_door_in_at_least_four_of_five_seeds(
             assert _landed(r)
 
 
+@pytest.mark.flight
 @pytest.mark.timeout(1200)
 def test_every_setpoint_of_a_flight_is_logged_with_the_governor(
     oracle_runs: dict[int, dict],

@@ -43,6 +43,7 @@ def _summary(out: Path) -> dict[str, Any]:
     return dict(json.loads((run / "summary.json").read_text()))
 
 
+@pytest.mark.flight
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("task", TASKS)
 def test_oracle_reaches_in_at_least_8_of_10_seeds(
