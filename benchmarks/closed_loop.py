@@ -12,6 +12,7 @@ Rows ``+phase`` give IBVS/LM the phase-correlation pre-aligned target flow that 
 default (``i2s_flight.servo.prealign``), so the law and the flow aid can be told apart.
 
     python benchmarks/closed_loop.py [--size 128] [--episodes 20] [--only rtvs,lm] [--dof camera6]
+        [--json PATH]
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from benchmarks.metrics import Metric, add_json_option, write_json
 from i2s_flight.flow.dis import DISFlow
 from i2s_flight.servo.prealign import PhaseAlignedFlow
 from tests.core.kinematic_sim import PE_THRESHOLD, TrialSpec, door_scene, run_trials
@@ -55,7 +57,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--world-seed", type=int, default=0)
     ap.add_argument("--only", default="", help="comma-separated labels to run (default: all)")
     ap.add_argument("--dof", default="camera6,multirotor4")
+    add_json_option(ap)
     args = ap.parse_args(argv)
+    metrics: list[Metric] = []
 
     only = {s.strip() for s in args.only.split(",") if s.strip()}
     scene = door_scene(seed=args.world_seed, size=args.size, standoff_m=2.0)
@@ -87,10 +91,17 @@ def main(argv: list[str] | None = None) -> None:
                 row = (label, carrier, f"{len(ok)}/{len(results)}", steps, err, f"{step_ms:.1f}",
                        f"{time.perf_counter() - t0:.0f}")  # fmt: skip
                 table.add_row(*row)
+                metrics += [
+                    Metric(f"converged, {label}, {dof}", len(ok) / len(results), "fraction"),
+                    Metric(f"median step, {label}, {dof}", step_ms, "ms"),
+                ]
                 print("  ".join(row), flush=True)  # progress: the table comes at the end
     finally:
         scene.close()
     Console(width=150).print(table)
+    write_json(
+        args.json, "closed_loop", metrics, size_px=args.size, episodes=args.episodes, dof=args.dof
+    )
 
 
 if __name__ == "__main__":

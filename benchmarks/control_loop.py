@@ -15,7 +15,10 @@ disturbs. The shim runs in real time (not lockstep) in a child process, so it do
 take the app's GIL; the app is the real one: ``mavlink`` autopilot over UDP,
 ``zenoh_stream`` camera, :class:`FlightRuntime`, a registered controller (``rtvs``).
 
-    python benchmarks/control_loop.py [--seconds 8] [--size 64] [--controller rtvs]
+    python benchmarks/control_loop.py [--seconds 8] [--size 64] [--controller rtvs] [--json PATH]
+
+The SITL takes a free PX4 instance in ``$I2S_SITL_INSTANCES`` (default 230-239, the
+benchmarks' range, apart from the tests' and the missions').
 """
 
 from __future__ import annotations
@@ -36,6 +39,10 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+if __package__ in (None, ""):  # run as a script: make ``benchmarks`` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.metrics import Metric, add_json_option, write_json
 from i2s_flight.autopilot import Autopilot, open_autopilot
 from i2s_flight.camera import CAMERAS, Camera
 from i2s_flight.foresight.base import Observation, Subgoal
@@ -228,7 +235,7 @@ async def _run_case(
 async def measure(
     seconds: float, size: int, controller_name: str, warmup_s: float, loads: list[str]
 ) -> list[Case]:
-    os.environ.setdefault(INSTANCES_ENV, "165-169")
+    os.environ.setdefault(INSTANCES_ENV, "230-239")
     with tempfile.TemporaryDirectory() as tmp:
         sitl = EmbeddedSitl(
             SitlOptions(
@@ -311,6 +318,24 @@ def report(cases: list[Case], title: str, console: Console) -> bool:
     return ok
 
 
+def metrics(cases: list[Case]) -> list[Metric]:
+    """p99 jitter and median latency per case; with a foresight load, compared with the
+    same rate without one (measured in the same run)."""
+    out = []
+    loads = {c.foresight for c in cases}
+    for what, series, q in (
+        ("setpoint jitter p99", Case.jitter_ms, 99.0),
+        ("frame->setpoint median", Case.latency_ms, 50.0),
+    ):
+        for c in cases:
+            name = f"{what}, {c.rate_hz:g} Hz, foresight {{}}"
+            ref = name.format("none") if c.foresight != "none" and "none" in loads else None
+            out.append(Metric(name.format(c.foresight), _pct(series(c), q), "ms", ref))
+    late = sum(int(np.sum(c.jitter_ms() > 0.5e3 / c.rate_hz)) for c in cases)
+    out.append(Metric("late setpoints (> 1.5 periods), all cases", float(late), "count"))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -328,6 +353,7 @@ def main() -> None:
         default=None,
         help="sys.setswitchinterval (Python's default: 5 ms)",
     )
+    add_json_option(ap)
     args = ap.parse_args()
     if args.switch_interval_ms is not None:
         sys.setswitchinterval(args.switch_interval_ms / 1e3)
@@ -337,7 +363,16 @@ def main() -> None:
         f"Control loop vs the SITL shim in its own process: {args.size}x{args.size}, {args.controller}, "
         f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms, {os.cpu_count()} CPUs"
     )
-    report(cases, title, Console(width=150))
+    ok = report(cases, title, Console(width=150))
+    write_json(
+        args.json,
+        "control_loop",
+        metrics(cases),
+        goal_met=ok,
+        controller=args.controller,
+        size_px=args.size,
+        seconds_per_case=args.seconds,
+    )
 
 
 if __name__ == "__main__":

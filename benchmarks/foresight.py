@@ -10,10 +10,11 @@ a 50 Hz setpoint stream on the same machine.
 2. **Jitter.** An asyncio ticker on an absolute 50 Hz schedule, as the runtime's setpoint
    stream (``FlightRuntime._setpoint_stream``) runs: ``|interval - period|`` between ticks
    (median, p99, max) and the ticks later than 1.5 periods, for ``--seconds`` idle and
-   for ``--seconds`` while the backend imagines back to back in its worker thread (256 px,
-   25 steps, CPU).
+   for ``--seconds`` while the backend imagines back to back in its worker thread (the
+   largest size, 256 px by default, 25 steps, CPU).
 
     python benchmarks/foresight.py [--repeats 3] [--seconds 5] [--threads 1] [--no-cuda]
+        [--sizes 64,128,256] [--json PATH]
 
 ``--threads``: ``torch.set_num_threads`` (1 by default: the machine is shared; the
 flight stack leaves the other core to the controller).
@@ -25,6 +26,7 @@ import argparse
 import asyncio
 import contextlib
 import statistics
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -33,6 +35,10 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+if __package__ in (None, ""):  # run as a script: make ``benchmarks`` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.metrics import Metric, add_json_option, write_json
 from i2s_flight.foresight import Observation
 from i2s_flight.foresight.ip2p import IP2PForesight
 from i2s_flight.types import Frame, Intrinsics
@@ -50,11 +56,11 @@ def _frame(size: int) -> Frame:
     return Frame(rgb=rgb, stamp_s=1.0, intrinsics=Intrinsics.from_fov(size, size, 60.0))
 
 
-def _save_models(root: Path) -> dict[int, Path]:
+def _save_models(root: Path, sizes: tuple[int, ...] = SIZES_PX) -> dict[int, Path]:
     from i2s_flight.foresight.models import build_pipeline, save_model
 
     out = {}
-    for size in SIZES_PX:
+    for size in sizes:
         out[size] = save_model(
             build_pipeline("tiny", seed=0, image_size=size), root / f"tiny-{size}"
         )
@@ -102,10 +108,12 @@ async def _ticker(seconds: float) -> np.ndarray:
     return np.array(stamps)
 
 
-async def _jitter(folder: Path, seconds: float, threads: int) -> dict[str, dict[str, float]]:
+async def _jitter(
+    folder: Path, seconds: float, threads: int, size: int = 256
+) -> dict[str, dict[str, float]]:
     period = 1.0 / RATE_HZ
     fs = IP2PForesight(folder, steps=25, device="cpu", torch_threads=threads)
-    obs = Observation(_frame(256))
+    obs = Observation(_frame(size))
     await fs.load()
     await fs.imagine(obs, PROMPT)
     subgoals = 0
@@ -147,7 +155,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--seconds", type=float, default=5.0, help="ticker run, idle and busy")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--no-cuda", action="store_true", help="skip the GPU even if there is one")
+    p.add_argument("--sizes", default=",".join(map(str, SIZES_PX)), help="image sizes, px")
+    add_json_option(p)
     args = p.parse_args(argv)
+    try:
+        sizes = tuple(sorted({int(x) for x in args.sizes.split(",") if x.strip()}))
+    except ValueError:
+        p.error(f"--sizes: expected comma-separated integers, got {args.sizes!r}")
+    if not sizes or any(s < 8 or s % 8 for s in sizes):
+        p.error(f"--sizes: expected multiples of 8 (the VAE downsamples 8x), got {args.sizes!r}")
     import diffusers.utils.logging as diffusers_logging
     import torch
     import transformers.utils.logging as transformers_logging
@@ -158,8 +174,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     console = Console()
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() and not args.no_cuda else [])
     report: dict[str, Any] = {"latency_s": {}, "jitter": {}}
+    metrics = [Metric("setpoint period at 50 Hz", 1e3 / RATE_HZ, "ms")]
     with tempfile.TemporaryDirectory(prefix="i2s-bench-foresight-") as tmp:
-        models = _save_models(Path(tmp))
+        models = _save_models(Path(tmp), sizes)
         # 1. Latency per device, size and step count.
         for device in devices:
             lat = asyncio.run(_latencies(models, device, args.repeats, args.threads))
@@ -174,8 +191,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             for n in STEPS:
                 t.add_column(f"{n} steps", justify="right")
             t.add_column("per step", justify="right")
-            for s in SIZES_PX:
+            for s in sizes:
                 per_step = (lat[(s, STEPS[-1])] - lat[(s, STEPS[0])]) / (STEPS[-1] - STEPS[0])
+                metrics += [
+                    Metric(f"latency per denoising step, {s} px, {device}", per_step * 1e3, "ms"),
+                    Metric(
+                        f"latency, {STEPS[-1]} steps, {s} px, {device}",
+                        lat[(s, STEPS[-1])] * 1e3,
+                        "ms",
+                        ref="setpoint period at 50 Hz",
+                    ),
+                ]
                 t.add_row(
                     f"{s} px",
                     *(f"{lat[(s, n)] * 1e3:.0f} ms" for n in STEPS),
@@ -183,11 +209,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 )
             console.print(t)
         # 2. The setpoint stream's jitter, idle and while imagining.
-        jit = asyncio.run(_jitter(models[256], args.seconds, args.threads))
+        big = sizes[-1]
+        jit = asyncio.run(_jitter(models[big], args.seconds, args.threads, big))
         report["jitter"] = jit
     t = Table(
         title=f"{RATE_HZ:.0f} Hz asyncio ticker, {args.seconds:.0f} s each: |interval - period|"
-        " (imagining: 256 px, 25 steps, CPU, back to back in the worker thread)"
+        f" (imagining: {big} px, 25 steps, CPU, back to back in the worker thread)"
     )
     for col in ("while", "ticks", "median", "p99", "max", "late >1.5T", "subgoals"):
         t.add_column(col, justify="right" if col != "while" else "left")
@@ -197,6 +224,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             f"{r['max_ms']:.2f} ms", f"{r['late']:.0f}", f"{r['subgoals']:.0f}",
         )  # fmt: skip
     console.print(t)
+    idle = "ticker jitter p99, idle"
+    metrics += [
+        Metric(idle, jit["idle"]["p99_ms"], "ms"),
+        Metric(f"ticker jitter p99, imagining {big} px", jit["imagining"]["p99_ms"], "ms", idle),
+        Metric("late ticks (> 1.5 periods), imagining", jit["imagining"]["late"], "count"),
+    ]
+    write_json(args.json, "foresight", metrics, threads=args.threads, repeats=args.repeats)
     return report
 
 

@@ -15,7 +15,7 @@ the path and overall:
 - ``PE(gen, input)``: how far the subgoal moved away from the input.
 
     python benchmarks/foresight_quality.py --model runs/door9-64-small/model \
-        --data data/door9-64-eval [--pairs 64] [--steps 20] [--grid grid.png]
+        --data data/door9-64-eval [--pairs 64] [--steps 20] [--grid grid.png] [--json PATH]
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import statistics
+import sys
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -31,6 +32,10 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+if __package__ in (None, ""):  # run as a script: make ``benchmarks`` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.metrics import Metric, add_json_option, write_json
 from i2s_flight.datasets.format import ForesightDataset, encode_png
 from i2s_flight.foresight import Observation
 from i2s_flight.foresight.ip2p import IP2PForesight
@@ -45,7 +50,9 @@ def _pick(n_rows: int, n: int) -> list[int]:
     return sorted({int(round(i)) for i in np.linspace(0, n_rows - 1, n)})
 
 
-async def _measure(args: argparse.Namespace, console: Console) -> list[np.ndarray]:
+async def _measure(
+    args: argparse.Namespace, console: Console
+) -> tuple[list[np.ndarray], list[tuple[float, float, float]]]:
     ds = ForesightDataset(args.data)
     if ds.manifest.split != "eval":
         console.print(
@@ -103,14 +110,29 @@ async def _measure(args: argparse.Namespace, console: Console) -> list[np.ndarra
         table.add_row(str(k), *_cells(vals))
     table.add_row("all", *_cells(everything), style="bold")
     console.print(table)
-    return grid
+    return grid, everything
+
+
+def metrics(vals: list[tuple[float, float, float]]) -> list[Metric]:
+    """Over all pairs; PE(gen, oracle) is compared with the copy-the-input baseline."""
+    gen, inp, moved = (statistics.mean(v[k] for v in vals) for k in range(3))
+    return [
+        Metric("PE(gen, oracle)", gen, "PE", ref="PE(input, oracle)"),
+        Metric("PE(input, oracle)", inp, "PE"),
+        Metric("closer to the oracle than the input", closer_fraction(vals), "fraction"),
+        Metric("PE(gen, input)", moved, "PE"),
+    ]
+
+
+def closer_fraction(vals: list[tuple[float, float, float]]) -> float:
+    return sum(v[0] < v[1] for v in vals) / len(vals)
 
 
 def _cells(vals: list[tuple[float, float, float]]) -> list[str]:
     gen = [v[0] for v in vals]
     inp = [v[1] for v in vals]
     moved = [v[2] for v in vals]
-    closer = sum(g < i for g, i in zip(gen, inp, strict=True)) / len(vals)
+    closer = closer_fraction(vals)
     return [
         str(len(vals)),
         f"{statistics.mean(gen):.0f}",
@@ -130,11 +152,21 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--grid", default="", help="write an input | generated | oracle PNG here")
     p.add_argument("--quiet", action="store_true")
+    add_json_option(p)
     args = p.parse_args()
     if args.pairs < 1 or args.steps < 1:
         p.error(f"--pairs and --steps must be >= 1, got {args.pairs} and {args.steps}")
     console = Console()
-    grid = asyncio.run(_measure(args, console))
+    grid, everything = asyncio.run(_measure(args, console))
+    write_json(
+        args.json,
+        "foresight_quality",
+        metrics(everything),
+        model=str(args.model),
+        data=str(args.data),
+        pairs=len(everything),
+        steps=args.steps,
+    )
     if args.grid and grid:
         Path(args.grid).write_bytes(encode_png(np.concatenate(grid, axis=0)))
         console.print(f"grid (input | generated | oracle): {args.grid}")

@@ -32,6 +32,7 @@ import argparse
 import asyncio
 import json
 import statistics
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,11 @@ from typing import Any
 import numpy as np
 from rich.console import Console
 from rich.table import Table
+
+if __package__ in (None, ""):  # run as a script: make ``benchmarks`` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.metrics import Metric, add_json_option, write_json
 
 
 def _mean(losses: list[float], first: bool) -> float | None:
@@ -114,6 +120,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--gen-steps", default="10,50,100", help="denoising steps to time")
     p.add_argument("--gen-repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=None, help="torch threads on the CPU")
+    add_json_option(p)
     args = p.parse_args(argv)
 
     import diffusers.utils.logging as diffusers_logging
@@ -182,7 +189,24 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             t.add_row(str(n), f"{s * 1e3:.0f} ms", f"{s / n * 1e3:.1f} ms")
         console.print(t)
         print(json.dumps(summary))
+        write_json(args.json, "gpu_recipe", recipe_metrics(summary), device=device)
         return summary
+
+
+def recipe_metrics(summary: dict[str, Any]) -> list[Metric]:
+    def num(key: str) -> float:  # None (no step logged) -> NaN, written as null
+        v = summary[key]
+        return float("nan") if v is None else float(v)
+
+    out = [
+        Metric("UNet steps per second", num("unet_steps_per_s"), "steps/s"),
+        Metric("training pairs per second", num("pairs_per_s"), "pairs/s"),
+        Metric("UNet loss, start", num("loss_start"), "loss"),
+        Metric("UNet loss, end", num("loss_end"), "loss", ref="UNet loss, start"),
+    ]
+    for n, s in summary["generation_s"].items():
+        out.append(Metric(f"generation latency, {n} steps", s * 1e3, "ms"))
+    return out
 
 
 if __name__ == "__main__":

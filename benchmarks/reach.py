@@ -3,6 +3,7 @@ and the paper's two baselines, through the same machinery as ``i2s-flight missio
 
     .venv/bin/python benchmarks/reach.py                       # 5 tasks x 3 methods x 10 seeds
     .venv/bin/python benchmarks/reach.py --tasks red_cube --seeds 3 --methods oracle
+    .venv/bin/python benchmarks/reach.py ... --json reach.json      # headline metrics too
 
 One simulated agent process per task (``i2s-flight agent xarm --sim``), reset between
 episodes; each episode is ``mission_skills.fly.fly`` on ``reach_<task>.yaml`` connected to
@@ -26,6 +27,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.metrics import Metric, add_json_option, write_json  # noqa: E402
 from mission_skills.embedded_agent import EmbeddedAgent, agent_options  # noqa: E402
 from mission_skills.fly import FlyOptions, fly  # noqa: E402
 from mission_skills.schema import MISSIONS_DIR, load_mission  # noqa: E402
@@ -122,12 +124,28 @@ def table(episodes: list[Episode], methods: list[str], tasks: list[str]) -> str:
     return "\n".join(rows)
 
 
+def metrics(episodes: list[Episode], methods: list[str], tasks: list[str]) -> list[Metric]:
+    out = []
+    for task in tasks:
+        for method in methods:
+            eps = [e for e in episodes if e.task == task and e.method == method]
+            if eps:
+                ok = sum(e.outcome == "reached" for e in eps) / len(eps)
+                wall = statistics.fmean(e.wall_s for e in eps)
+                out += [
+                    Metric(f"success, {task}, {method}", ok, "fraction"),
+                    Metric(f"wall per episode, {task}, {method}", wall, "s"),
+                ]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     ap.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1")
     ap.add_argument("--out", type=Path, default=None, help="run folders (default: a temp dir)")
+    add_json_option(ap)
     args = ap.parse_args(argv)
     seeds = list(range(args.seeds))
     with tempfile.TemporaryDirectory(prefix="reach-bench-") as tmp:
@@ -137,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
             episodes += run_task(task, args.methods, seeds, out)
     print()
     print(table(episodes, args.methods, args.tasks))
+    write_json(args.json, "reach", metrics(episodes, args.methods, args.tasks), seeds=args.seeds)
     return 0
 
 

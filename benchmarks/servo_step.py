@@ -9,6 +9,7 @@ Views are rendered by the PyBullet door world (``sitl.world`` + ``sitl.camera``)
 import, else by the numpy textured room of :mod:`i2s_flight.servo.synthetic`.
 
     python benchmarks/servo_step.py [--reps 30] [--scene auto|sitl|synthetic] [--threads N]
+        [--json PATH]
 """
 
 from __future__ import annotations
@@ -16,14 +17,20 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: make ``benchmarks`` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import cv2
 import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from benchmarks.metrics import Metric, add_json_option, write_json
 from i2s_flight.flow import make_flow
 from i2s_flight.servo.base import CONTROLLERS, ServoObservation
 from i2s_flight.servo.synthetic import TexturedRoom, pose_from_motion
@@ -104,7 +111,7 @@ def observation(scene: str, size: int) -> tuple[ServoObservation, str]:
 
 def bench_size(
     size: int, names: list[tuple[str, str, dict[str, object]]], reps: int, scene: str
-) -> tuple[Table, str]:
+) -> tuple[Table, str, list[Metric]]:
     """Round-robin: each repetition times the bare flow and one step of every controller, so
     a load that comes and goes (the machine is shared) weighs on all rows alike."""
     obs, used = observation(scene, size)
@@ -133,10 +140,13 @@ def bench_size(
         table.add_column(s, justify="right", no_wrap=True)
     table.add_column("total / DIS", justify="right", no_wrap=True)
     table.add_row("bare DIS-MEDIUM", f"{bare:.2f}", "", "", "", f"{bare:.2f}", "1.00")
+    bare_name = f"bare DIS-MEDIUM, {size} px"
+    metrics = [Metric(bare_name, bare, "ms")]
     for label, _ in ctrls:
         med = {s: 1e3 * float(np.median([r[s] for r in rows[label]])) for s in STAGES}
         table.add_row(label, *(f"{med[s]:.2f}" for s in STAGES), f"{med['total'] / bare:.2f}")
-    return table, used
+        metrics.append(Metric(f"{label} step, {size} px", med["total"], "ms", ref=bare_name))
+    return table, used, metrics
 
 
 def main() -> None:
@@ -147,19 +157,30 @@ def main() -> None:
         "--threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)"
     )
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 128])
+    add_json_option(ap)
     args = ap.parse_args()
     if args.threads is not None:
         cv2.setNumThreads(args.threads)
     console = Console(width=120)
     names = load_controllers()
+    metrics: list[Metric] = []
     for size in args.sizes:
-        table, used = bench_size(size, names, args.reps, args.scene)
+        table, used, size_metrics = bench_size(size, names, args.reps, args.scene)
+        metrics += size_metrics
         console.print(table)
         console.print(f"views: {used}; OpenCV threads: {cv2.getNumThreads()}\n")
     console.print(
         "Stages: flow = F(current, goal); depth = depth proxy incl. F(current, previous) "
         "(defaults: ibvs/lm 'dfvs', rtvs 'rtvs', photometric 'constant'); total includes "
         "input checks and the photometric error."
+    )
+    write_json(
+        args.json,
+        "servo_step",
+        metrics,
+        reps=args.reps,
+        views=used,
+        cv2_threads=cv2.getNumThreads(),
     )
 
 

@@ -6,22 +6,36 @@ real Zenoh), the same without a camera (physics + MAVLink only), the mean
 render time, and the render-bound limit 1 / (camera rate x render time) with
 the ratio achieved / limit (goal >= 0.8).
 
-    python benchmarks/sitl_rtf.py [--sim-seconds 10] [--width 256]
+    python benchmarks/sitl_rtf.py [--sim-seconds 10] [--width 256] [--port 17650]
+        [--instance N] [--json PATH]
+
+``--port``: the Zenoh TCP ports (PORT with the camera, PORT + 1 without); ``--instance``:
+the PX4 instance of the MAVLink ports (default: a free one in 230-239, the benchmarks').
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import threading
 import time
+from pathlib import Path
 
 from rich.console import Console
 from rich.table import Table
 
+if __package__ in (None, ""):  # run as a script: make ``benchmarks`` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-def measure(sim_seconds: float, width: int, camera: bool, port: int) -> dict[str, float]:
+from benchmarks.metrics import Metric, add_json_option, write_json
+
+
+def measure(
+    sim_seconds: float, width: int, camera: bool, port: int, instance: int | None = None
+) -> dict[str, float]:
     from i2s_flight.link import keys
     from i2s_flight.link.config import ZenohSettings, open_session
+    from mission_skills.embedded_sitl import free_instance
     from sitl.camera import CameraSpec
     from sitl.sim import SimConfig, Simulator
 
@@ -34,7 +48,8 @@ def measure(sim_seconds: float, width: int, camera: bool, port: int) -> dict[str
             lockstep=True,
             camera=spec,
             zenoh_endpoint=endpoint,
-            instance=150 + port % 40,
+            # 230-239: the benchmarks' instances (1..99 are the missions', 100-199 the tests').
+            instance=free_instance(230, 240) if instance is None else instance,
         )
     )
     client = open_session(ZenohSettings.client(endpoint))
@@ -67,6 +82,8 @@ def measure(sim_seconds: float, width: int, camera: bool, port: int) -> dict[str
         frames = sim.frames_rendered - n0
         render_s = (sim.render_time_s - r0) / frames if frames else 0.0
         return {
+            "sim_s": sim.t_s - t0_sim,
+            "wall_s": wall,
             "rtf": (sim.t_s - t0_sim) / wall,
             "render_ms": render_s * 1e3,
             "frames": frames,
@@ -86,9 +103,11 @@ def main() -> None:
     ap.add_argument("--sim-seconds", type=float, default=10.0)
     ap.add_argument("--width", type=int, default=256)
     ap.add_argument("--port", type=int, default=17650)
+    ap.add_argument("--instance", type=int, default=None, help="PX4 instance (MAVLink ports)")
+    add_json_option(ap)
     args = ap.parse_args()
-    with_cam = measure(args.sim_seconds, args.width, True, args.port)
-    no_cam = measure(args.sim_seconds, args.width, False, args.port + 1)
+    with_cam = measure(args.sim_seconds, args.width, True, args.port, args.instance)
+    no_cam = measure(args.sim_seconds, args.width, False, args.port + 1, args.instance)
     limit = 1.0 / (with_cam["rate_hz"] * with_cam["render_ms"] / 1e3)
     table = Table(
         title=f"SITL real-time factor, lockstep, {args.width}x{args.width} camera at {with_cam['rate_hz']:g} Hz"
@@ -106,6 +125,27 @@ def main() -> None:
     table.add_row("render-bound limit 1/(rate x render)", f"{limit:.2f}", "", "", "")
     table.add_row("achieved / limit (goal >= 0.8)", f"{with_cam['rtf'] / limit:.2f}", "", "", "")
     Console().print(table)
+    cam, bare = f"{args.width} px camera", "no camera"
+    write_json(
+        args.json,
+        "sitl_rtf",
+        [
+            Metric(f"sim time, lockstep + {cam}", with_cam["sim_s"], "s", f"wall time, {cam}"),
+            Metric(f"wall time, {cam}", with_cam["wall_s"], "s"),
+            Metric(f"sim time, lockstep, {bare}", no_cam["sim_s"], "s", f"wall time, {bare}"),
+            Metric(f"wall time, {bare}", no_cam["wall_s"], "s"),
+            Metric("render time per frame", with_cam["render_ms"], "ms"),
+            Metric(
+                "real-time factor, lockstep + camera",
+                with_cam["rtf"],
+                "sim-s/wall-s",
+                "render-bound limit 1/(rate x render)",
+            ),
+            Metric("render-bound limit 1/(rate x render)", limit, "sim-s/wall-s"),
+            Metric("lockstep ack timeouts", with_cam["timeouts"], "count"),
+        ],
+        frames=with_cam["frames"],
+    )
 
 
 if __name__ == "__main__":
