@@ -1,9 +1,12 @@
 """``i2s-flight agent xarm``: build the arm backend by name, run the agent in the
 foreground until SIGINT / SIGTERM (or until ``parent_pid`` is gone), stop cleanly.
 
-Prints ``AGENT READY robot=<name> arm=<backend> clock=<clock> zenoh=<endpoints>`` on
-stdout once every key is declared: a parent process (a test, an embedded mission) waits
-for that line.
+Prints ``AGENT READY robot=<name> arm=<backend> clock=<clock> zenoh=<endpoints>
+security=<none|tls|tls+mtls|...+acl>`` on stdout once every key is declared: a parent
+process (a test, an embedded mission) waits for that line.
+
+``--security FILE`` (docs/security.md): TLS / mutual TLS and the access control that lets
+only the core's certificate put twists (:mod:`i2s_flight.link.security`).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from i2s_flight.link.config import ZenohSettings
+from i2s_flight.link.security import SecuritySpec, load_security, mtls_on
 from i2s_flight.registry import Registry
 from manipulation.agent import DEFAULT_AGENT_ENDPOINT, ArmAgent
 from manipulation.agent_safety import AgentLimits
@@ -53,6 +57,22 @@ class AgentOptions:
     cameras: tuple[str, ...] = ("wrist", "overhead")
     overhead_every: int = 1
     parent_pid: int | None = None
+    security: SecuritySpec = field(default_factory=SecuritySpec)
+    insecure: bool = False  # allow a plaintext listen endpoint off loopback
+
+    def zenoh(self) -> ZenohSettings:
+        """The session settings (ValueError for a listen endpoint the security refuses)."""
+        return ZenohSettings(
+            listen=self.listen,
+            connect=self.connect,
+            extra=self.security.entries(),
+            insecure=self.insecure,
+        )
+
+    def security_label(self) -> str:
+        parts = ["tls+mtls" if mtls_on(self.security.tls) else "tls"] if self.security.tls else []
+        parts += ["acl"] if self.security.acl is not None else []
+        return "+".join(parts) or "none"
 
 
 def options_from_cli(
@@ -78,8 +98,14 @@ def options_from_cli(
     tool_cam: str | None,
     gripper: bool,
     parent_pid: int | None,
+    security: str | None = None,
+    insecure: bool = False,
 ) -> AgentOptions:
     """The CLI's flags as :class:`AgentOptions`; ValueError naming the flag if one is bad."""
+    try:
+        spec = load_security(security)
+    except ValueError as e:
+        raise ValueError(f"--security: {e}") from None
     if sim == (ip is not None):
         raise ValueError("give exactly one of --sim (the PyBullet xArm) or --ip ADDR (a real one)")
     if size < 8:
@@ -109,13 +135,17 @@ def options_from_cli(
         limits=limits,
         overhead_every=overhead_every,
         parent_pid=parent_pid,
+        security=spec,
+        insecure=insecure,
     )
     if sim:
-        return AgentOptions(
-            backend="xarm-sim",
-            backend_options={"task": task, "seed": seed, "image_size": size},
-            clock=clock or "lockstep",
-            **common,  # type: ignore[arg-type]
+        return _checked(
+            AgentOptions(
+                backend="xarm-sim",
+                backend_options={"task": task, "seed": seed, "image_size": size},
+                clock=clock or "lockstep",
+                **common,  # type: ignore[arg-type]
+            )
         )
     if clock not in (None, "realtime"):
         raise ValueError(f"--clock: a real arm runs in realtime, got {clock!r}")
@@ -128,13 +158,22 @@ def options_from_cli(
         from manipulation.xarm_real import parse_tool_cam
 
         real["T_tool_cam"] = parse_tool_cam(tool_cam)
-    return AgentOptions(
-        backend="xarm-real",
-        backend_options={"ip": ip, **real},
-        clock="realtime",
-        cameras=tuple(cameras),
-        **common,  # type: ignore[arg-type]
+    return _checked(
+        AgentOptions(
+            backend="xarm-real",
+            backend_options={"ip": ip, **real},
+            clock="realtime",
+            cameras=tuple(cameras),
+            **common,  # type: ignore[arg-type]
+        )
     )
+
+
+def _checked(opts: AgentOptions) -> AgentOptions:
+    """``opts`` once its endpoints pass the security check (a plaintext listen endpoint
+    off loopback is refused: ValueError naming it)."""
+    opts.zenoh()
+    return opts
 
 
 def run_agent(opts: AgentOptions) -> int:
@@ -150,7 +189,7 @@ def run_agent(opts: AgentOptions) -> int:
         agent = ArmAgent(
             arm,
             robot=opts.robot,
-            zenoh=ZenohSettings(listen=opts.listen, connect=opts.connect),
+            zenoh=opts.zenoh(),
             clock=opts.clock,
             rate_hz=opts.rate_hz,
             limits=opts.limits,
@@ -171,7 +210,8 @@ def run_agent(opts: AgentOptions) -> int:
     agent.start()
     endpoints = ",".join([*opts.listen, *opts.connect]) or "none"
     print(
-        f"AGENT READY robot={opts.robot} arm={arm.name} clock={opts.clock} zenoh={endpoints}",
+        f"AGENT READY robot={opts.robot} arm={arm.name} clock={opts.clock} zenoh={endpoints} "
+        f"security={opts.security_label()}",
         flush=True,
     )
     code = 0

@@ -6,6 +6,9 @@
 2. Start the agent (``--parent-pid``: it stops when the app is gone) and wait for its
    ``AGENT READY`` line; retry with a new port if the chosen one was taken meanwhile.
 3. Stop it with SIGINT at the end.
+
+With ``robot.agent_security`` the agent gets ``--security FILE`` and, when the file has
+TLS, listens on ``tls/127.0.0.1:PORT`` (the core then connects with ``robot.security``).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ class AgentOptions:
     clock: str = "lockstep"
     rate_hz: float = 30.0
     overhead: bool = False  # render the overhead camera (every tick) for the core
+    security: str | None = None  # the agent's security YAML (--security)
 
 
 def agent_options(mission: ArmMission, task: str, seed: int = 0) -> AgentOptions:
@@ -47,6 +51,7 @@ def agent_options(mission: ArmMission, task: str, seed: int = 0) -> AgentOptions
         clock=mission.robot.clock,
         rate_hz=mission.robot.rate_hz,
         overhead=mission.camera.overhead,
+        security=mission.robot.agent_security,
     )
 
 
@@ -61,8 +66,11 @@ class EmbeddedAgent(EmbeddedProcess):
         self.new_ports()
 
     def new_ports(self) -> None:
+        from i2s_flight.link.security import load_security
+
         span = port_range_from_env(PORTS_ENV)
-        self.zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port(*(span or (None, None)))}"
+        proto = "tls" if load_security(self.options.security).tls else "tcp"
+        self.zenoh_endpoint = f"{proto}/127.0.0.1:{free_tcp_port(*(span or (None, None)))}"
 
     def command(self) -> list[str]:
         o = self.options
@@ -91,6 +99,7 @@ class EmbeddedAgent(EmbeddedProcess):
             self.zenoh_endpoint,
             "--parent-pid",
             str(os.getpid()),
+            *(["--security", o.security] if o.security else []),
         ]
 
     def __enter__(self) -> EmbeddedAgent:

@@ -4,7 +4,8 @@ flies a drone's.
 1. Check the backend names (foresight, controller) before anything connects; exit 2.
 2. With ``robot.connection: sim`` (and no ``--connect``) start the simulated agent in its
    own process (:mod:`mission_skills.embedded_agent`); else connect to the agent's
-   endpoint (``tcp/HOST:PORT``).
+   endpoint (``tcp/HOST:PORT``, or ``tls/HOST:PORT`` with ``robot.security``: TLS, mutual
+   TLS and the access control of docs/security.md).
 3. Wait for the agent's state. A simulator (it answers the ``world`` query) is reset to
    the task and the seed: one agent process serves many episodes.
 4. Cameras, foresight, :class:`~i2s_flight.robot.arm_runtime.ArmRuntime`; run the steps;
@@ -146,6 +147,7 @@ async def fly_arm_async(
     """Steps 3-4 of the module docstring against the agent at ``endpoint``."""
     from i2s_flight.foresight.base import warm_up
     from i2s_flight.link.config import ZenohSettings, open_session
+    from i2s_flight.link.security import load_security
     from i2s_flight.robot.arm_link import AgentQueryError, ArmLink
     from i2s_flight.robot.arm_runtime import ArmRuntime
     from i2s_flight.runtime import LinkLost
@@ -158,7 +160,9 @@ async def fly_arm_async(
     session = link = wrist = overhead = foresight = None
     try:
         # 3. The agent; a simulator starts the episode.
-        session = await asyncio.to_thread(open_session, ZenohSettings.client(endpoint))
+        security = load_security(mission.robot.security)  # checked when the mission loaded
+        settings = ZenohSettings(connect=(endpoint,), extra=security.entries())
+        session = await asyncio.to_thread(open_session, settings)
         probe = ArmLink(session, mission.robot.name)
         world = await asyncio.to_thread(probe.world, 3.0)  # a simulator answers even while
         simulated = world is not None  # it waits for an ack: queries are served meanwhile

@@ -5,8 +5,9 @@ module registers the kind with :mod:`mission_skills.schema`.
 What differs from a drone mission:
 
 - ``robot:`` instead of ``vehicle:``: the arm agent to talk to (``connection: sim`` starts
-  the simulated agent in its own process; ``tcp/HOST:PORT`` is a running agent's Zenoh
-  endpoint), the robot name on Zenoh, the simulated task and the clock.
+  the simulated agent in its own process; ``tcp/HOST:PORT`` or ``tls/HOST:PORT`` is a
+  running agent's Zenoh endpoint), the robot name on Zenoh, the simulated task, the clock,
+  and the link's security (``security``: the core's TLS / ACL file; docs/security.md).
 - ``safety:`` holds the 6-DoF twist governor's limits (:class:`~i2s_flight.safety.TwistLimits`).
 - ``camera:`` the wrist camera's image size, and whether the overhead camera is read too
   (multi-view foresight models condition on it).
@@ -40,7 +41,7 @@ from mission_skills.schema import (
 
 SIM_CONNECTION = "sim"
 ROBOT_KINDS = ("xarm",)
-_TCP_RE = re.compile(r"^tcp/[A-Za-z0-9_.\-\[\]:]+:\d{1,5}$")
+_TCP_RE = re.compile(r"^(tcp|tls)/[A-Za-z0-9_.\-\[\]:]+:\d{1,5}$")
 RobotName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]+$")]
 TaskName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]+$")]
 
@@ -66,6 +67,13 @@ class RobotConfig(_Model):
     """The agent's control rate (ticks per second of its clock: one wrist frame, one twist
     applied per tick). The embedded simulated agent runs at it; a running agent has its own."""
     connect_timeout_s: PosFloat = 30.0
+    security: str | None = None
+    """The core's Zenoh security YAML (TLS / mutual TLS certificates, access control: only
+    the agent may publish frames and state), a path from the working directory; needed
+    for a ``tls/`` connection. See docs/security.md and ``i2s-flight certs make``."""
+    agent_security: str | None = None
+    """``connection: sim`` only: the embedded agent's security YAML (``--security``); with
+    TLS in it the agent listens on ``tls/127.0.0.1:PORT``."""
 
     @field_validator("connection")
     @classmethod
@@ -73,9 +81,39 @@ class RobotConfig(_Model):
         if v != SIM_CONNECTION and not _TCP_RE.match(v):
             raise ValueError(
                 "expected 'sim' (start the simulated agent) or the agent's Zenoh endpoint "
-                f"tcp/HOST:PORT (e.g. tcp/127.0.0.1:7447), got {v!r}"
+                f"tcp/HOST:PORT or tls/HOST:PORT (e.g. tcp/127.0.0.1:7447), got {v!r}"
             )
         return v
+
+    @field_validator("security", "agent_security")
+    @classmethod
+    def _security_file(cls, v: str | None) -> str | None:
+        if v is not None:
+            from i2s_flight.link.security import SecuritySpec
+
+            SecuritySpec.load(v)  # SecurityError (a ValueError) naming the field inside
+        return v
+
+    @model_validator(mode="after")
+    def _security_fits(self) -> RobotConfig:
+        from i2s_flight.link.security import load_security
+
+        core_tls = bool(load_security(self.security).tls)
+        if self.connection.startswith("tls/") and not core_tls:
+            raise _LocatedIssues(
+                [(("security",), f"connection {self.connection} needs a security file with tls")]
+            )
+        if self.agent_security is not None:
+            if self.connection != SIM_CONNECTION:
+                raise _LocatedIssues(
+                    [(("agent_security",), "only with connection: sim (the embedded agent)")]
+                )
+            if load_security(self.agent_security).tls and not core_tls:
+                raise _LocatedIssues(
+                    [(("security",), "the embedded agent listens on TLS (agent_security): "
+                      "the core needs a security file with tls too")]
+                )  # fmt: skip
+        return self
 
     @model_validator(mode="after")
     def _sim_needs_task(self) -> RobotConfig:

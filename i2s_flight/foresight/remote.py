@@ -60,45 +60,19 @@ from i2s_flight.foresight.service import check_key
 from i2s_flight.link import keys
 from i2s_flight.link.codec import PayloadError
 from i2s_flight.link.config import ZenohSettings, open_session
+from i2s_flight.link.security import tls_entries
 from i2s_flight.types import Frame
 
 log = logging.getLogger(__name__)
 
 #: Where ``i2s-flight foresight serve`` listens by default.
 DEFAULT_FORESIGHT_ENDPOINT = "tcp/127.0.0.1:7450"
-TLS_PREFIX = "transport/link/tls/"
 RETRY_PAUSE_S = 0.1
 _BUSY_PAUSE_S = (0.05, 0.5)
 _TIMEOUT_TEXT = "Timeout"  # what Zenoh's own error reply says when a query times out
 
 
 # ---------------------------------------------------------------------------- settings
-
-
-def tls_entries(tls: Mapping[str, Any] | str | Path | None) -> dict[str, Any]:
-    """TLS as Zenoh config entries: a mapping such as ``{root_ca_certificate: PATH,
-    connect_certificate: PATH, connect_private_key: PATH, enable_mtls: true}`` or a YAML/JSON
-    file holding one. Short keys go under ``transport/link/tls/``; keys with a ``/`` are
-    full Zenoh config paths. Use with ``tls/host:port`` endpoints."""
-    if tls is None:
-        return {}
-    if isinstance(tls, (str, Path)):
-        import yaml
-
-        path = Path(tls)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as e:
-            raise ValueError(f"TLS config {str(path)!r}: cannot read it: {e}") from None
-        if not isinstance(data, Mapping):
-            raise ValueError(
-                f"TLS config {str(path)!r}: expected a mapping of TLS settings, got "
-                f"{type(data).__name__}"
-            )
-        tls = data
-    if not isinstance(tls, Mapping):
-        raise ValueError(f"tls: expected a mapping or a file path, got {type(tls).__name__}")
-    return {(k if "/" in str(k) else TLS_PREFIX + str(k)): v for k, v in tls.items()}
 
 
 def zenoh_settings(
@@ -109,9 +83,11 @@ def zenoh_settings(
     mode: str = "peer",
     tls: Mapping[str, Any] | str | Path | None = None,
     extra: Mapping[str, Any] | None = None,
+    insecure: bool = False,
 ) -> ZenohSettings:
     """Zenoh settings from mission options or command-line flags: ``endpoint`` is one more
-    ``connect`` endpoint; ``tls`` see :func:`tls_entries`; ``extra`` raw config entries.
+    ``connect`` endpoint; ``tls`` see :func:`~i2s_flight.link.security.tls_entries`;
+    ``extra`` raw config entries; ``insecure`` see :class:`ZenohSettings`.
     Every entry is checked against Zenoh's config schema here (the error names it)."""
     import json
 
@@ -125,7 +101,9 @@ def zenoh_settings(
             config.insert_json5(k, json.dumps(v))
         except Exception as e:
             raise ValueError(f"Zenoh config entry {k!r} = {v!r}: {e}") from None
-    return ZenohSettings(mode=mode, listen=tuple(listen), connect=connect, extra=entries)
+    return ZenohSettings(
+        mode=mode, listen=tuple(listen), connect=connect, extra=entries, insecure=insecure
+    )
 
 
 # ---------------------------------------------------------------------------- the backend
