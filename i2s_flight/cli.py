@@ -66,6 +66,23 @@ def sitl(
     parent_pid: Annotated[
         int | None, typer.Option(help="Stop when this process is gone (embedded use).")
     ] = None,
+    mavlink_key_file: Annotated[
+        Path | None,
+        typer.Option(help="MAVLink 2 signing key file (mode 0600): sign, refuse unsigned."),
+    ] = None,
+    mavlink_key_env: Annotated[
+        str | None,
+        typer.Option(
+            help="Environment variable holding the signing key (hex), e.g. I2S_MAVLINK_KEY."
+        ),
+    ] = None,
+    allow_setup_signing: Annotated[
+        bool,
+        typer.Option(
+            "--allow-setup-signing",
+            help="Obey SETUP_SIGNING (PX4: USB only); a key set so is written to --mavlink-key-file.",
+        ),
+    ] = False,
 ) -> None:
     """Run the PyBullet SITL shim: a PX4 (or ArduPilot) vehicle on MAVLink/UDP."""
     from sitl.runner import run_sitl
@@ -83,6 +100,9 @@ def sitl(
             gui=gui,
             record=record,
             parent_pid=parent_pid,
+            mavlink_key_file=mavlink_key_file,
+            mavlink_key_env=mavlink_key_env,
+            allow_setup_signing=allow_setup_signing,
         )
     )
 
@@ -281,6 +301,10 @@ def foresight_serve(
         ),
     ] = None,
     mode: Annotated[str, typer.Option(help="Zenoh mode: peer, client or router.")] = "peer",
+    insecure: Annotated[
+        bool,
+        typer.Option("--insecure", help="Allow a plaintext --listen endpoint off loopback."),
+    ] = False,
     queue_size: Annotated[
         int,
         typer.Option(help="Requests that may wait behind the one being served; more get 'busy'."),
@@ -318,6 +342,7 @@ def foresight_serve(
             connect=connect or [],
             mode=mode,
             tls=tls_config,
+            insecure=insecure,
         )
         fs = make_foresight(backend, **options)
     except (KeyError, ValueError, TypeError, ForesightError) as e:
@@ -527,6 +552,14 @@ def agent_xarm(
     parent_pid: Annotated[
         int | None, typer.Option(help="Stop when this process is gone (embedded use).")
     ] = None,
+    security: Annotated[
+        Path | None,
+        typer.Option(help="Security YAML: Zenoh TLS / mTLS and access control (docs/security.md)."),
+    ] = None,
+    insecure: Annotated[
+        bool,
+        typer.Option("--insecure", help="Allow a plaintext --listen endpoint off loopback."),
+    ] = False,
 ) -> None:
     """Run an xArm agent: cameras, state and judge out; twists, gripper and acks in."""
     from manipulation.agent_runner import options_from_cli, run_agent
@@ -539,10 +572,68 @@ def agent_xarm(
             cmd_timeout=cmd_timeout, overhead_every=overhead_every,
             wrist_camera=wrist_camera, overhead_camera=overhead_camera,
             camera_vfov=camera_vfov, tool_cam=tool_cam, gripper=gripper, parent_pid=parent_pid,
+            security=None if security is None else str(security), insecure=insecure,
         )  # fmt: skip
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     raise typer.Exit(run_agent(opts))
+
+
+keys_app = typer.Typer(help="Make secret keys.", no_args_is_help=True)
+app.add_typer(keys_app, name="keys")
+
+
+@keys_app.command("mavlink")
+def keys_mavlink(
+    out: Annotated[Path, typer.Option(help="Key file to create (mode 0600, 64 hex characters).")],
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing key file.")] = False,
+) -> None:
+    """A new random MAVLink 2 signing key (32 bytes from the OS's CSPRNG)."""
+    from i2s_flight.autopilot.signing import SigningKeyError, write_key_file
+
+    try:
+        key = write_key_file(out, overwrite=force)
+    except SigningKeyError as e:
+        typer.echo(str(e), err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"wrote {out} (mode 0600, key fingerprint {key.fingerprint})")
+
+
+certs_app = typer.Typer(
+    help="Test certificates for Zenoh TLS / mutual TLS (docs/security.md).", no_args_is_help=True
+)
+app.add_typer(certs_app, name="certs")
+
+
+@certs_app.command("make")
+def certs_make(
+    out: Annotated[Path, typer.Option(help="Folder for ca.pem/ca.key and NAME.pem/NAME.key.")],
+    names: Annotated[
+        str, typer.Option(help="Comma-separated identities; each certificate's CN is its name.")
+    ] = "core,agent,sitl,foresight",
+    host: Annotated[
+        list[str] | None,
+        typer.Option(help="More SAN host names / IPs beside localhost, 127.0.0.1, ::1."),
+    ] = None,
+    days: Annotated[int, typer.Option(help="Validity, days.")] = 365,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing files.")] = False,
+) -> None:
+    """Make a test CA and one certificate + key (0600) per name, plus a security YAML per
+    name (security-NAME.yaml) for --security."""
+    from i2s_flight.link.certs import make_certs, write_security_files
+
+    try:
+        made = make_certs(
+            out, [n.strip() for n in names.split(",") if n.strip()], hosts=host or [],
+            days=days, overwrite=overwrite,
+        )  # fmt: skip
+        written = write_security_files(made, out, overwrite=overwrite)
+    except (ValueError, FileExistsError, RuntimeError) as e:
+        typer.echo(f"certs make: {e}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"CA: {made.ca.cert} (key {made.ca.key}: keep it off the vehicle)")
+    for name, files in made.identities.items():
+        typer.echo(f"{name}: {files.cert} {files.key}  security: {written[name]}")
 
 
 def _camera_args(size: str, rate_hz: float, pitch_up_deg: float) -> dict[str, float]:

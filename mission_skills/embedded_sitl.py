@@ -64,8 +64,8 @@ def _instance_range() -> tuple[int, int]:
         raise ValueError(
             f"${INSTANCES_ENV}: expected FIRST-LAST, e.g. 150-159; got {text!r}"
         ) from None
-    if not 0 <= start < stop <= 200:
-        raise ValueError(f"${INSTANCES_ENV}: expected 0 <= FIRST <= LAST < 200; got {text!r}")
+    if not 0 <= start < stop <= 1000:  # SimConfig.instance's range
+        raise ValueError(f"${INSTANCES_ENV}: expected 0 <= FIRST <= LAST < 1000; got {text!r}")
     return start, stop
 
 
@@ -84,6 +84,10 @@ class SitlOptions:
     height: int = 256
     rate_hz: float = 30.0
     pitch_up_deg: float = 0.0
+    # MAVLink 2 signing: the SITL reads the same key as the app, from the file or from the
+    # variable (inherited), never from its command line (``ps`` shows that to every user).
+    mavlink_key_file: Path | None = None
+    mavlink_key_env: str | None = None
 
 
 class EmbeddedSitl(EmbeddedProcess):
@@ -133,6 +137,10 @@ class EmbeddedSitl(EmbeddedProcess):
             "--parent-pid",
             str(os.getpid()),
         ]
+        if o.mavlink_key_file is not None:
+            cmd += ["--mavlink-key-file", str(o.mavlink_key_file.resolve())]
+        if o.mavlink_key_env is not None:
+            cmd += ["--mavlink-key-env", o.mavlink_key_env]
         return cmd + (["--lockstep"] if o.lockstep else ["--speed", str(o.speed)])
 
     def outcome(self) -> dict[str, Any] | None:

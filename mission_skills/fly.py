@@ -130,6 +130,7 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
     connection = opts.connect or mission.vehicle.connection or SITL_CONNECTION
     try:
         _check_names(mission, opts)
+        signing = _check_signing(mission, opts)
     except (KeyError, ValueError) as e:
         return invalid(console, e)
 
@@ -141,6 +142,7 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
     try:
         if connection == SITL_CONNECTION:
             from mission_skills.embedded_sitl import EmbeddedSitl, SitlOptions
+            from mission_skills.wiring import signing_key_file
 
             cam = mission.camera
             sitl = EmbeddedSitl(
@@ -152,6 +154,10 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
                     height=cam.height,
                     rate_hz=cam.fps,
                     pitch_up_deg=cam.mount.pitch_up_deg,
+                    mavlink_key_file=signing_key_file(mission, opts.path),
+                    mavlink_key_env=mission.vehicle.signing.key_env
+                    if mission.vehicle.signing
+                    else None,
                 ),
                 record_path=run.path / "judge.json",
             )
@@ -161,7 +167,9 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
             sitl.start()
             connection = sitl.url
         progress = Progress(console, opts.live)
-        report, code = asyncio.run(_fly_async(mission, opts, connection, sitl, run, progress))
+        report, code = asyncio.run(
+            _fly_async(mission, opts, connection, sitl, run, progress, signing)
+        )
     finally:
         if sitl is not None:
             sitl.stop()
@@ -215,6 +223,20 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
     check_servo_names(mission, opts)
 
 
+def _check_signing(mission: Mission, opts: FlyOptions) -> Any:
+    """The MAVLink signing key (read now), and a backend that can sign with it."""
+    from i2s_flight.autopilot import open_autopilot
+    from mission_skills.wiring import signing_key
+
+    key = signing_key(mission, opts.path)
+    if key is not None:
+        # Building a backend does no I/O: this asks it whether it takes a key.
+        open_autopilot(
+            opts.autopilot or mission.vehicle.autopilot, "udpin://0.0.0.0:14540", signing=key
+        )
+    return key
+
+
 def check_servo_names(mission: AnyMission, opts: FlyOptions) -> None:
     """The foresight and controller names exist (the ``--controller`` override applied),
     and the foresight timeout is valid; any kind of mission."""
@@ -263,7 +285,13 @@ def foresight_timeout_s(mission: AnyMission) -> float:
 
 
 async def _fly_async(
-    mission: Mission, opts: FlyOptions, url: str, sitl: Any, run: Any, progress: Progress
+    mission: Mission,
+    opts: FlyOptions,
+    url: str,
+    sitl: Any,
+    run: Any,
+    progress: Progress,
+    signing: Any = None,
 ) -> tuple[dict[str, Any], int]:
     from i2s_flight.autopilot import open_autopilot
     from i2s_flight.autopilot.base import AutopilotError
@@ -277,13 +305,19 @@ async def _fly_async(
     clock: list[Any] = [None]  # the log runs on the autopilot's (sim) time once connected
     flightlog = run.open_log(clock=lambda: clock[0]() if clock[0] else 0.0)
     session = None
-    ap = open_autopilot(opts.autopilot or mission.vehicle.autopilot, url)
+    ap_options = {"signing": signing} if signing is not None else {}
+    ap = open_autopilot(opts.autopilot or mission.vehicle.autopilot, url, **ap_options)
     camera = foresight = None
     try:
         # 3. Connect: every wait has a timeout.
         await ap.connect(timeout_s=mission.vehicle.connect_timeout_s)
         await ap.wait_ready(timeout_s=mission.vehicle.connect_timeout_s)
-        flightlog.event("connected", url=url, autopilot=ap.name)
+        flightlog.event(
+            "connected",
+            url=url,
+            autopilot=ap.name,
+            signing=signing.fingerprint if signing is not None else None,
+        )
         endpoint = (
             sitl.zenoh_endpoint
             if sitl is not None

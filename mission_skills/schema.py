@@ -50,6 +50,7 @@ from pydantic import (
     model_validator,
 )
 
+from i2s_flight.autopilot.signing import looks_like_key
 from i2s_flight.frames import CameraMount
 from i2s_flight.safety import SafetyLimits, SafetyLimitsError
 from i2s_flight.types import Intrinsics
@@ -93,6 +94,56 @@ class _Model(BaseModel):
 # ---------------------------------------------------------------------------- sections
 
 
+_ENV_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_SECRET_WORDS = ("key", "secret", "passw", "token")
+_KEY_IN_CLEAR = (
+    "a MAVLink signing key must never be written in a mission (whoever reads the file could "
+    "command the vehicle): put it in a file only you can read (i2s-flight keys mavlink --out "
+    "PATH) and give signing: {key_file: PATH}, or give signing: {key_env: NAME}"
+)
+
+
+def _keys_in_clear(data: Any, loc: Loc, allowed: frozenset[str]) -> list[tuple[Loc, str]]:
+    """Fields that hold a key in clear: a secret-sounding name or a key-looking value."""
+    issues: list[tuple[Loc, str]] = []
+    if isinstance(data, list):
+        data = dict(enumerate(data))
+    if not isinstance(data, dict):
+        return issues
+    for name, value in data.items():
+        at = (*loc, name)
+        secretive = isinstance(name, str) and any(w in name.lower() for w in _SECRET_WORDS)
+        if secretive and name not in allowed:
+            issues.append((at, _KEY_IN_CLEAR))
+        elif isinstance(value, str) and looks_like_key(value):
+            issues.append((at, f"this value looks like a signing key itself; {_KEY_IN_CLEAR}"))
+        elif isinstance(value, dict | list):
+            issues += _keys_in_clear(value, at, allowed)
+    return issues
+
+
+class SigningConfig(_Model):
+    """MAVLink 2 signing: where the key is (one of the two), never the key itself."""
+
+    key_file: str | None = None
+    """A file holding the key (mode 0600 or 0400; hex, base64 or 32 raw bytes); a relative
+    path is relative to the mission file's folder."""
+    key_env: str | None = None
+    """An environment variable holding the key in hex, e.g. ``I2S_MAVLINK_KEY``."""
+    link_id: Annotated[int, Field(ge=0, le=255)] = 0
+    """Our link id in the signature (tells our streams apart if several links share a key)."""
+
+    @model_validator(mode="after")
+    def _one_source(self) -> SigningConfig:
+        if (self.key_file is None) == (self.key_env is None):
+            raise ValueError("give key_file: PATH or key_env: NAME, exactly one of them")
+        if self.key_env is not None and not _ENV_NAME_RE.match(self.key_env):
+            raise _LocatedIssues(
+                [(("key_env",), f"expected an environment variable name, got {self.key_env!r}")]
+            )
+        return self
+
+
 class VehicleConfig(_Model):
     """How to reach the autopilot. Leave out to take it from the command line."""
 
@@ -102,6 +153,17 @@ class VehicleConfig(_Model):
     autopilot: Name = "mavlink"
     """Autopilot backend by registry name (``mavlink`` = pymavlink, ``mavsdk``)."""
     connect_timeout_s: PosFloat = 30.0
+    signing: SigningConfig | None = None
+    """MAVLink 2 signing (``autopilot: mavlink`` only): ``{key_file: PATH}`` or
+    ``{key_env: NAME}``; the embedded SITL gets the same key."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_key_in_clear(cls, data: Any) -> Any:
+        issues = _keys_in_clear(data, (), frozenset({"key_file", "key_env"}))
+        if issues:
+            raise _LocatedIssues(issues)
+        return data
 
     @field_validator("connection")
     @classmethod
@@ -336,7 +398,11 @@ class PoseDiffusion(_Step):
     @classmethod
     def _model_folder(cls, v: str) -> str:
         # Checked before take-off: a missing model would otherwise fail in the air.
-        if not (Path(v).expanduser() / "config.json").is_file():
+        try:
+            folder = Path(v).expanduser()
+        except RuntimeError:  # ~nosuchuser/...: no home to expand to
+            raise ValueError(f"cannot expand the home folder in {v!r}") from None
+        if not (folder / "config.json").is_file():
             raise ValueError(f"no pose-diffusion model folder (with config.json) at {v!r}")
         return v
 
@@ -551,12 +617,23 @@ def _line(node: yaml.Node) -> int:
 
 def _compose(text: str, source: str) -> tuple[yaml.Node | None, Any]:
     """YAML -> (node tree with line marks, plain data); syntax errors with file:line."""
-    loader = yaml.SafeLoader(text)
+    depth, line = _flow_depth(text)
+    if depth > MAX_FLOW_DEPTH:  # PyYAML's scanner is quadratic in it: 2000 deep takes 10 s
+        raise MissionError(
+            [f"{source}:{line}: YAML error: [ and {{ nested more than {MAX_FLOW_DEPTH} deep"]
+        )
+    try:  # the loader checks the characters as it is made: a control character raises here
+        loader = yaml.SafeLoader(text)
+    except yaml.reader.ReaderError as e:
+        line = text.count("\n", 0, max(e.position, 0)) + 1
+        raise MissionError(
+            [f"{source}:{line}: YAML error: {e.reason} (character #x{e.character:04x})"]
+        ) from None
     try:
         root = loader.get_single_node()
         if root is None:
             return None, None
-        dupes = list(_duplicate_keys(root))
+        dupes = list(_duplicate_keys(root, [MAX_YAML_NODES]))
         if dupes:
             raise MissionError(
                 [
@@ -575,11 +652,63 @@ def _compose(text: str, source: str) -> tuple[yaml.Node | None, Any]:
         raise MissionError([f"{source}:{line}: YAML syntax error: {what}"]) from None
     except yaml.YAMLError as e:
         raise MissionError([f"{source}:1: YAML error: {e}"]) from None
+    except _TooManyNodes as e:
+        raise MissionError(
+            [
+                f"{source}:{_line(e.node)}: the YAML expands to more than {MAX_YAML_NODES} "
+                "values (an alias that refers to itself, or aliases of aliases)"
+            ]
+        ) from None
+    except RecursionError:
+        raise MissionError(
+            [f"{source}:1: YAML error: nested too deeply (or an alias that refers to itself)"]
+        ) from None
+    except MissionError:
+        raise
+    except (ValueError, OverflowError) as e:  # a constructor: int over 4300 digits, 2020-13-45
+        raise MissionError([f"{source}:1: YAML error: {e}"]) from None
     finally:
         loader.dispose()
 
 
-def _duplicate_keys(node: yaml.Node) -> typing.Iterator[tuple[yaml.ScalarNode, int]]:
+MAX_FLOW_DEPTH = 100
+"""Flow collections (``[``, ``{``) a mission may nest; a real one nests two or three."""
+
+
+def _flow_depth(text: str) -> tuple[int, int]:
+    """The deepest nesting of ``[``/``{`` and its line; brackets in strings count too
+    (an over-estimate: only a string of 100 unmatched brackets would be refused)."""
+    depth = deepest = 0
+    line = at_line = 1
+    for ch in text:
+        if ch in "[{":
+            depth += 1
+            if depth > deepest:
+                deepest, at_line = depth, line
+        elif ch in "]}":
+            depth = max(depth - 1, 0)
+        elif ch == "\n":
+            line += 1
+    return deepest, at_line
+
+
+MAX_YAML_NODES = 100_000
+"""Values a mission may expand to, an alias counted each time it is used (a mission has a
+few hundred): walking an alias bomb ("billion laughs": nine lines of aliases of aliases)
+would otherwise take hours, and a self-referring alias for ever."""
+
+
+class _TooManyNodes(Exception):
+    def __init__(self, node: yaml.Node) -> None:
+        self.node = node
+
+
+def _duplicate_keys(
+    node: yaml.Node, budget: list[int]
+) -> typing.Iterator[tuple[yaml.ScalarNode, int]]:
+    budget[0] -= 1
+    if budget[0] < 0:
+        raise _TooManyNodes(node)
     if isinstance(node, yaml.MappingNode):
         seen: dict[str, int] = {}
         for k, v in node.value:
@@ -588,10 +717,10 @@ def _duplicate_keys(node: yaml.Node) -> typing.Iterator[tuple[yaml.ScalarNode, i
                     yield k, seen[k.value]
                 else:
                     seen[k.value] = _line(k)
-            yield from _duplicate_keys(v)
+            yield from _duplicate_keys(v, budget)
     elif isinstance(node, yaml.SequenceNode):
         for item in node.value:
-            yield from _duplicate_keys(item)
+            yield from _duplicate_keys(item, budget)
 
 
 def _node_at(root: yaml.Node | None, loc: Loc) -> yaml.Node | None:

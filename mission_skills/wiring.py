@@ -14,10 +14,12 @@ import json
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from i2s_flight.autopilot.signing import SigningKey, load_key_env, load_key_file
 from i2s_flight.camera.base import CAMERAS, Camera
 from i2s_flight.foresight.base import FORESIGHTS, Foresight
 from i2s_flight.frames import CameraMount
@@ -40,6 +42,28 @@ class FlightEnv:
     camera: str = "front"
     simulated: bool = True
     lockstep: bool = False
+
+
+def signing_key_file(mission: Mission, mission_path: Path) -> Path | None:
+    """``vehicle.signing.key_file`` (``~`` expanded; relative: to the mission's folder)."""
+    signing = mission.vehicle.signing
+    if signing is None or signing.key_file is None:
+        return None
+    path = Path(signing.key_file).expanduser()
+    return path if path.is_absolute() else (mission_path.parent / path).resolve()
+
+
+def signing_key(mission: Mission, mission_path: Path) -> SigningKey | None:
+    """The mission's MAVLink signing key, read now (a bad file mode or a missing variable
+    fails before anything connects); None: no signing."""
+    signing = mission.vehicle.signing
+    if signing is None:
+        return None
+    key_file = signing_key_file(mission, mission_path)
+    if key_file is not None:
+        return load_key_file(key_file, signing.link_id)
+    assert signing.key_env is not None
+    return load_key_env(signing.key_env, signing.link_id)
 
 
 def intrinsics_of(cam: CameraConfig) -> Intrinsics:

@@ -19,6 +19,15 @@ One :meth:`MavlinkEndpoint.service` call per physics tick:
 
 Nothing that arrives can raise out of ``service``: bad bytes, bad packets, unknown
 ids and handler errors are counted in :attr:`MavlinkEndpoint.stats`.
+
+MAVLink 2 signing (:meth:`MavlinkEndpoint.configure_signing`, as PX4 with a key on its SD
+card): everything sent is signed (link id 0 for the API link, 1 for the GCS link), and
+every message that is unsigned, badly signed, replayed (a timestamp not newer than the
+last seen for its ``(link_id, sysid, compid)``, one table for both links) or from a new
+stream more than a minute behind our clock is dropped, except RADIO_STATUS/RADIO; they
+count as ``signing_refused`` and ``signing_refused_<reason>``. SETUP_SIGNING (256) is
+obeyed only when allowed (PX4 takes it only over USB): it sets, changes or (all-zero key
+and timestamp) clears the key, never while armed, and is then itself subject to signing.
 """
 
 from __future__ import annotations
@@ -30,10 +39,19 @@ import time
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from i2s_flight.autopilot.signing import (
+    Refusal,
+    RefusalLog,
+    SignedLink,
+    SigningKey,
+    SigningKeyError,
+    write_key_file,
+)
 from sitl.commander import Commander, CommandResult, NavMode, Severity
 from sitl.dialects import CUSTOM_MODE_ENABLED, SAFETY_ARMED, Dialect, SetpointFrame, dialect_for
 from sitl.params import ParamStore
@@ -203,6 +221,7 @@ class _Link:
         self._empty_expected = self.mav.expected_length
         self.intervals_s: dict[int, float] = {}  # msg id -> interval (sim s); inf = off
         self.next_t_s: dict[int, float] = {}
+        self.signing: SignedLink | None = None
 
     def heard(self, addr: Addr, wall_s: float) -> None:
         self.peers[addr] = wall_s
@@ -358,6 +377,80 @@ class MavlinkEndpoint:
         self._statustext_id = 0
         self._said_wall_s: dict[str, float] = {}
         self._errors_logged = 0
+        self._handlers["SETUP_SIGNING"] = self._on_setup_signing
+        self.signing_key: SigningKey | None = None
+        self._allow_setup_signing = False
+        self._key_store: Path | None = None
+        self._signing_streams: dict[tuple[int, int, int], int] = {}  # shared by both links
+        self._refusal_log = RefusalLog(log, f"SITL MAVLink (port {ports.api_local})")
+
+    # --- signing ---------------------------------------------------------------------------------
+    def configure_signing(
+        self,
+        key: SigningKey | None,
+        *,
+        allow_setup_signing: bool = False,
+        key_store: Path | None = None,
+    ) -> None:
+        """Sign and check with ``key`` (None: signing off). ``allow_setup_signing``: obey
+        SETUP_SIGNING; a key it sets is written to ``key_store`` (0600) if given."""
+        self._allow_setup_signing = allow_setup_signing
+        self._key_store = key_store
+        self._set_key(key)
+
+    def _set_key(self, key: SigningKey | None) -> None:
+        self.signing_key = key
+        for link_id, link in enumerate(self.links):
+            if key is None:
+                if link.signing is not None:
+                    link.signing.disable()
+                link.signing = None
+                continue
+            link.signing = SignedLink(
+                link.mav,
+                key.with_link_id(link_id),
+                stream_timestamps=self._signing_streams,
+                on_refusal=self._on_refusal,
+            )
+        if key is not None:
+            log.info("MAVLink signing on: key %s (%s)", key.fingerprint, key.source)
+
+    def _on_refusal(self, refusal: Refusal) -> None:
+        self.stats["signing_refused"] += 1
+        self.stats[f"signing_refused_{refusal.reason}"] += 1
+        self._refusal_log(refusal)
+
+    def _on_setup_signing(self, link: _Link, addr: Addr, m: Any) -> None:
+        if not self._for_us(m):
+            return
+        if not self._allow_setup_signing:
+            self.stats["setup_signing_ignored"] += 1  # PX4: ignored on every link but USB
+            log.warning("SETUP_SIGNING from %s ignored (not allowed: --allow-setup-signing)", addr)
+            return
+        if self.commander.armed:
+            self.stats["setup_signing_ignored"] += 1
+            self.send_status_text(Severity.WARNING, "Signing: key not changed while armed")
+            return
+        secret = bytes(m.secret_key)
+        if not any(secret) and m.initial_timestamp == 0:
+            self._set_key(None)
+            self.stats["setup_signing_disabled"] += 1
+            self.send_status_text(Severity.INFO, "Signing: disabled")
+            return
+        src = f"SETUP_SIGNING from {m.get_srcSystem()}/{m.get_srcComponent()}"
+        try:
+            key = SigningKey(secret, src)
+            if self._key_store is not None:
+                write_key_file(self._key_store, secret, overwrite=True)
+        except SigningKeyError as e:
+            self.stats["setup_signing_ignored"] += 1
+            self.send_status_text(Severity.WARNING, f"Signing: {e}")
+            return
+        self._set_key(key)
+        for other in self.links:  # the sender's initial timestamp, if ahead of our clock
+            other.mav.signing.timestamp = max(other.mav.signing.timestamp, int(m.initial_timestamp))
+        self.stats["setup_signing_set"] += 1
+        self.send_status_text(Severity.INFO, f"Signing: key {key.fingerprint} set")
 
     # --- the tick ------------------------------------------------------------------------------
     def service(self, t_sim_s: float, wall_s: float, state: VehicleState) -> None:
@@ -377,7 +470,10 @@ class MavlinkEndpoint:
                 wall_s if behind else self._next_heartbeat_wall_s
             ) + HEARTBEAT_PERIOD_S
             for link in self.links:
+                if link.signing is not None:
+                    link.signing.tick()  # our timestamp follows the wall clock
                 self._guard(self._send, link, self._heartbeat())
+            self._refusal_log.flush()
         for link in self.links:
             self._guard(self._stream, link)
 
@@ -430,6 +526,8 @@ class MavlinkEndpoint:
     def _dispatch(self, link: _Link, addr: Addr, msg: Any) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
+            if getattr(msg, "reason", "") == "Invalid signature":
+                return  # refused for its signature: counted in _on_refusal
             self.stats["bad_packets"] += 1
             self.stats["bad_bytes"] += len(getattr(msg, "data", b""))
             return
@@ -892,17 +990,23 @@ class MavlinkEndpoint:
             ],
             dtype=np.float64,
         )
-        if not (math.isnan(thrust) or 0.0 <= thrust <= 1.0) or np.any(np.isinf(w)):
+        # NaN marks an ignored rate: a used one that is NaN (or inf) is refused, not taken as 0.
+        used = [
+            not mask & b for b in (ATT_ROLL_RATE_IGNORE, ATT_PITCH_RATE_IGNORE, ATT_YAW_RATE_IGNORE)
+        ]
+        thrust_ok = bool(mask & ATT_THROTTLE_IGNORE) or 0.0 <= thrust <= 1.0
+        if not thrust_ok or not np.all(np.isfinite(w[used])):
             self._reject_setpoint("attitude", "attitude thrust/rates invalid")
             return
-        self.stats["setpoints"] += 1
         if mask & ATT_ATTITUDE_IGNORE:
+            self.stats["setpoints"] += 1
             self.commander.offboard_setpoint(self._t_s, ControlTarget.rates(w, thrust))
             return
         q = np.array(m.q, dtype=np.float64)
         if not (np.all(np.isfinite(q)) and np.linalg.norm(q) > 0.5):
             self._reject_setpoint("attitude", "attitude quaternion invalid")
             return
+        self.stats["setpoints"] += 1  # counted once accepted (a bad q was counted both ways)
         self.commander.offboard_attitude(self._t_s, q, thrust, np.nan_to_num(w))
 
     # --- commands -------------------------------------------------------------------------------------------------------

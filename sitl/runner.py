@@ -27,7 +27,11 @@ def run_sitl(
     gui: bool,
     record: Path | None,
     parent_pid: int | None = None,
+    mavlink_key_file: Path | None = None,
+    mavlink_key_env: str | None = None,
+    allow_setup_signing: bool = False,
 ) -> int:
+    from i2s_flight.autopilot.signing import resolve_key
     from i2s_flight.frames import CameraMount
     from sitl.camera import CameraSpec
     from sitl.sim import SimConfig, Simulator
@@ -54,7 +58,11 @@ def run_sitl(
             record_path=record,
             gui=gui,
         )
+        key = resolve_key(mavlink_key_file, mavlink_key_env)  # before any socket opens
         sim = Simulator(cfg)
+        sim.endpoint.configure_signing(
+            key, allow_setup_signing=allow_setup_signing, key_store=mavlink_key_file
+        )
     except (ValueError, KeyError, OSError) as e:
         console.print(f"[red]sitl: {e}[/red]")
         return 2
@@ -64,7 +72,9 @@ def run_sitl(
         f"{'lockstep' if lockstep else f'speed x{speed:g}'}\n"
         f"  MAVLink API:  udp {p.host}:{p.api_local} -> {p.api_remote}  (client: udpin://0.0.0.0:{p.api_remote})\n"
         f"  MAVLink GCS:  udp {p.host}:{p.gcs_local} -> {p.gcs_remote}  (QGroundControl / mavproxy.py --master=udpin:0.0.0.0:{p.gcs_remote})\n"
-        f"  Zenoh:        {zenoh_endpoint or 'off'}   Ctrl-C stops."
+        f"  Zenoh:        {zenoh_endpoint or 'off'}   Ctrl-C stops.\n"
+        f"  Signing:      {f'on, key {key.fingerprint} ({key.source})' if key else 'off'}"
+        f"{'; SETUP_SIGNING obeyed' if allow_setup_signing else ''}"
     )
     stop = threading.Event()
     previous = signal.signal(signal.SIGINT, lambda *_: stop.set())

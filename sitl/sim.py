@@ -64,8 +64,8 @@ class SimConfig:
             )
         if not self.speed > 0:
             raise ValueError(f"SimConfig.speed: must be > 0, got {self.speed}")
-        if not 0 <= self.instance < 200:
-            raise ValueError(f"SimConfig.instance: expected 0..199, got {self.instance}")
+        if not 0 <= self.instance < 1000:  # MavlinkPorts.for_instance's range
+            raise ValueError(f"SimConfig.instance: expected 0..999, got {self.instance}")
 
 
 class Simulator:

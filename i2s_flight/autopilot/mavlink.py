@@ -58,6 +58,8 @@ from i2s_flight.autopilot.base import (
     check_command,
     wait_for_state,
 )
+from i2s_flight.autopilot.mavlink_checks import MessageGate
+from i2s_flight.autopilot.signing import RefusalLog, SignedLink, SigningKey
 from i2s_flight.autopilot.url import ConnectionUrl, parse_url
 from i2s_flight.types import BodyVelocityCommand
 
@@ -212,6 +214,12 @@ class MavlinkAutopilot:
     ``dialect``: ``"auto"`` (from HEARTBEAT.autopilot), ``"px4"`` or ``"ardupilot"``.
     We identify as ``source_system``/``source_component`` (MAVSDK's ground-station ids by
     default; a companion on the vehicle may use the vehicle's sysid and 191).
+
+    ``signing``: a MAVLink 2 signing key (:mod:`i2s_flight.autopilot.signing`). With one,
+    everything we send is signed and anything the autopilot sends unsigned, badly signed
+    or replayed is dropped (counted in :attr:`signing_refused`, logged every 5 s at most).
+    Sending has its own ``MAVLink`` object: the reader thread moves the receiving one's
+    timestamp, which must never race the timestamp we sign with.
     """
 
     name = "mavlink"
@@ -227,8 +235,13 @@ class MavlinkAutopilot:
         target_system: int = 0,
         command_timeout_s: float = 0.5,
         command_attempts: int = 3,
+        signing: SigningKey | None = None,
     ) -> None:
         self.url = parse_url(url)
+        self._signing_key = signing
+        self._tx: Any = None  # the MAVLink object we send with
+        self._tx_signing: SignedLink | None = None
+        self._rx_signing: SignedLink | None = None
         if dialect != "auto" and dialect not in DIALECTS:
             raise ValueError(
                 f"MavlinkAutopilot.dialect: expected auto, px4 or ardupilot, got {dialect!r}"
@@ -278,6 +291,7 @@ class MavlinkAutopilot:
         self._home_local: np.ndarray | None = None
         self._sys_status: tuple[int, int, int] | None = None  # present, enabled, health
         self._last_home_request = -math.inf
+        self._gate = MessageGate()  # NaN/inf/out-of-range telemetry is refused and logged
 
     # --- link -----------------------------------------------------------------------
     async def connect(self, timeout_s: float = 10.0) -> None:
@@ -297,6 +311,7 @@ class MavlinkAutopilot:
             raise ConnectionTimeout(str(self.url), timeout_s, "opening the link") from None
         except (OSError, ValueError) as e:
             raise AutopilotError(f"cannot open {self.url} ({device}, baud {baud}): {e}") from e
+        self._setup_signing(self._conn)
         self._t0 = time.monotonic()
         self._reader = threading.Thread(
             target=self._read_loop, name=f"mavlink-rx {self.url}", daemon=True
@@ -330,6 +345,24 @@ class MavlinkAutopilot:
         conn.WIRE_PROTOCOL_VERSION = "2.0"
         return conn
 
+    def _setup_signing(self, conn: Any) -> None:
+        key = self._signing_key
+        if key is None:
+            self._tx = conn.mav
+            return
+        self._tx = mavlink2.MAVLink(conn, srcSystem=self._source[0], srcComponent=self._source[1])
+        self._tx_signing = SignedLink(self._tx, key)
+        self._refusal_log = RefusalLog(log, str(self.url))
+        self._rx_signing = SignedLink(
+            conn.mav, key, sign_outgoing=False, on_refusal=self._refusal_log
+        )
+        log.info("%s: MAVLink 2 signing on (key %s, %s)", self.url, key.fingerprint, key.source)
+
+    @property
+    def signing_refused(self) -> dict[str, int]:
+        """Messages dropped for their signature, by reason (unsigned, replay, ...)."""
+        return dict(self._rx_signing.refused) if self._rx_signing is not None else {}
+
     def _read_loop(self) -> None:
         conn, loop = self._conn, self._loop
         assert loop is not None
@@ -342,6 +375,8 @@ class MavlinkAutopilot:
                 log.warning("mavlink receive on %s: %s", self.url, e)
                 time.sleep(0.1)
                 continue
+            if self._rx_signing is not None:
+                self._refusal_log.flush()
             if msg is None or msg.get_type() not in _HANDLED:
                 continue
             try:
@@ -352,7 +387,9 @@ class MavlinkAutopilot:
     async def _heartbeat_loop(self) -> None:
         while True:
             try:
-                self._conn.mav.heartbeat_send(
+                if self._tx_signing is not None:
+                    self._tx_signing.tick()
+                self._tx.heartbeat_send(
                     self._heartbeat_type, m2.MAV_AUTOPILOT_INVALID, 0, 0, m2.MAV_STATE_ACTIVE
                 )
                 if self._heard.is_set() and self._home_local is None:
@@ -381,6 +418,8 @@ class MavlinkAutopilot:
     # --- receiving --------------------------------------------------------------------
     def _on_message(self, msg: Any) -> None:
         kind = msg.get_type()
+        if not self._gate.admit(msg):
+            return
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg, src)
@@ -486,9 +525,7 @@ class MavlinkAutopilot:
         return [float(p) for p in params] + [self.dialect.unused_param] * (7 - len(params))
 
     def _send_command_long(self, command: int, confirmation: int, params: list[float]) -> None:
-        self._conn.mav.command_long_send(
-            self._target[0], self._target[1], command, confirmation, *params
-        )
+        self._tx.command_long_send(self._target[0], self._target[1], command, confirmation, *params)
 
     def _command_nowait(self, command: int, *params: float) -> None:
         """Fire and forget (stream-rate and message requests); the ACK is only logged."""
@@ -538,11 +575,11 @@ class MavlinkAutopilot:
                 fut: asyncio.Future[Any] = loop.create_future()
                 self._param_waiters[name] = fut
                 if value is None:
-                    self._conn.mav.param_request_read_send(
+                    self._tx.param_request_read_send(
                         self._target[0], self._target[1], name.encode(), -1
                     )
                 else:
-                    self._conn.mav.param_set_send(
+                    self._tx.param_set_send(
                         self._target[0],
                         self._target[1],
                         name.encode(),
@@ -702,7 +739,7 @@ class MavlinkAutopilot:
     def _send_setpoint(self, cmd: BodyVelocityCommand) -> None:
         assert self.dialect is not None
         vx, vy, vz = (float(v) for v in cmd.v_body_frd_m_s)
-        self._conn.mav.set_position_target_local_ned_send(
+        self._tx.set_position_target_local_ned_send(
             int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF,
             self._target[0],
             self._target[1],

@@ -70,6 +70,10 @@ def to_velocity_body_yawspeed(cmd: BodyVelocityCommand) -> VelocityBodyYawspeed:
     return VelocityBodyYawspeed(fwd, right, down, math.degrees(cmd.yaw_rate_rad_s))
 
 
+class SigningUnsupported(AutopilotError, ValueError):
+    """A signing key given to a backend that cannot sign."""
+
+
 class MavsdkAutopilot:
     """The :class:`~i2s_flight.autopilot.base.Autopilot` protocol over MAVSDK 4.x (PX4).
 
@@ -83,7 +87,16 @@ class MavsdkAutopilot:
         url: str | ConnectionUrl,
         *,
         component_type: ComponentType = ComponentType.GROUND_STATION,
+        signing: Any = None,
     ) -> None:
+        if signing is not None:
+            # MAVSDK 4.1's Python API (Mavsdk, Configuration, the plugins) and libcmavsdk
+            # have no MAVLink 2 signing: nothing takes a key, so nothing would be signed.
+            raise SigningUnsupported(
+                "autopilot backend 'mavsdk': MAVSDK 4.1 cannot sign MAVLink 2 messages (its "
+                "API takes no signing key), so a vehicle with signing on would refuse every "
+                "command; use `autopilot: mavlink` (pymavlink) with vehicle.signing"
+            )
         self.url = parse_url(url)
         self._component_type = component_type
         self._mavsdk: Mavsdk | None = None
