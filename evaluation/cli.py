@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -56,26 +56,14 @@ def eval_door(
     own embedded SITL) and write table.md, results.json and plots/ to --out. Rerun the
     same command to resume: finished episodes are kept."""
     from evaluation.door import SHIPPED_DOOR_MISSION, EvalConfig, run_eval
-    from evaluation.methods import apply_method_options, parse_methods
     from evaluation.report import write_results
-    from evaluation.seeds import parse_seeds, training_seeds
 
-    try:
-        seed_list = parse_seeds(seeds)
-        method_list = apply_method_options(parse_methods(methods), method_option or [])
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from None
-    low = training_seeds(seed_list)
-    if low and not allow_training_seeds:
-        raise typer.BadParameter(
-            f"--seeds: {len(low)} seed(s) below 1000000 (e.g. {low[0]}) are training rooms; "
-            "evaluate on held-out seeds >= 1000000 or pass --allow-training-seeds"
-        )
+    seed_list, method_list = _seeds_and_methods(
+        seeds, methods, method_option, allow_training_seeds, size, "training rooms"
+    )
     base = mission or SHIPPED_DOOR_MISSION
     if not base.is_file():
         raise typer.BadParameter(f"--mission: no such file {str(base)!r}")
-    if size is not None and not 32 <= size <= 1024:
-        raise typer.BadParameter(f"--size: must be in [32, 1024], got {size}")
     cfg = EvalConfig(
         seeds=seed_list,
         methods=method_list,
@@ -93,6 +81,114 @@ def eval_door(
         raise typer.Exit(2) from None
     specs = {m.key: m.spec for m in method_list}
     write_results(out, records, specs, seed_list, plot_seed=plot_seed, plots=not no_plots)
+    typer.echo((out / "table.md").read_text(encoding="utf-8"))
+    typer.echo(f"results: {out / 'table.md'}, {out / 'results.json'}, {out / 'plots'}")
+
+
+def _seeds_and_methods(
+    seeds: str,
+    methods: str,
+    method_option: list[str] | None,
+    allow_training_seeds: bool,
+    size: int | None,
+    trained_on: str,
+) -> tuple[list[int], list[Any]]:
+    """The options door and reach share, checked the same way."""
+    from evaluation.methods import apply_method_options, parse_methods
+    from evaluation.seeds import parse_seeds, training_seeds
+
+    try:
+        seed_list = parse_seeds(seeds)
+        method_list = apply_method_options(parse_methods(methods), method_option or [])
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    low = training_seeds(seed_list)
+    if low and not allow_training_seeds:
+        raise typer.BadParameter(
+            f"--seeds: {len(low)} seed(s) below 1000000 (e.g. {low[0]}) are {trained_on}; "
+            "evaluate on held-out seeds >= 1000000 or pass --allow-training-seeds"
+        )
+    if size is not None and not 32 <= size <= 1024:
+        raise typer.BadParameter(f"--size: must be in [32, 1024], got {size}")
+    return seed_list, method_list
+
+
+@eval_app.command("reach")
+def eval_reach(
+    seeds: Annotated[str, typer.Option(help="World seeds: A-B (inclusive), A,B,C or a mix.")],
+    methods: Annotated[
+        str, typer.Option(help="Comma-separated: oracle, rtvs-final, cam-axis, ip2p:DIR.")
+    ],
+    out: Annotated[Path, typer.Option(help="Results folder (new, or one to resume).")],
+    tasks: Annotated[
+        str, typer.Option(help="all, or comma-separated: red_cube, charger, window, ...")
+    ] = "all",
+    jobs: Annotated[int, typer.Option(help="Episodes run in parallel.")] = 1,
+    size: Annotated[
+        int | None, typer.Option(help="Wrist camera width = height override, px (shipped: 96).")
+    ] = None,
+    agent_ports: Annotated[
+        str | None,
+        typer.Option(
+            help="TCP ports FIRST-LAST for the episodes' arm agents, split between the jobs "
+            "(default: $I2S_AGENT_PORTS, else 17400-17599)."
+        ),
+    ] = None,
+    episode_timeout_s: Annotated[
+        float, typer.Option(help="Wall-time limit of one episode, s.")
+    ] = 300.0,
+    allow_training_seeds: Annotated[
+        bool,
+        typer.Option(
+            "--allow-training-seeds", help="Accept seeds below 1,000,000 (training scenes)."
+        ),
+    ] = False,
+    method_option: Annotated[
+        list[str] | None,
+        typer.Option(help="KIND.KEY=VALUE for every method of a kind, e.g. ip2p.steps=20."),
+    ] = None,
+    reuse: Annotated[
+        list[Path] | None,
+        typer.Option(help="Take finished episodes (same missions, size, method) from this folder."),
+    ] = None,
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the plots.")] = False,
+) -> None:
+    """Run every method on the same held-out scenes of each reach task (each episode an
+    i2s-flight mission process with its own simulated arm agent) and write table.md,
+    results.json and plots/ to --out. Rerun the same command to resume."""
+    import os
+
+    from evaluation.ports import DEFAULT_AGENT_PORTS
+    from evaluation.reach import ReachEvalConfig, parse_tasks, run_reach_eval
+    from evaluation.reach_episodes import AGENT_PORTS_ENV
+    from evaluation.reach_report import write_reach_results
+
+    seed_list, method_list = _seeds_and_methods(
+        seeds, methods, method_option, allow_training_seeds, size, "training scenes"
+    )
+    try:
+        task_list = parse_tasks(tasks)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    ports = agent_ports or os.environ.get(AGENT_PORTS_ENV, "").strip() or DEFAULT_AGENT_PORTS
+    cfg = ReachEvalConfig(
+        seeds=seed_list,
+        methods=method_list,
+        tasks=task_list,
+        out=out,
+        size=size,
+        jobs=jobs,
+        episode_timeout_s=episode_timeout_s,
+        agent_ports=ports,
+        reuse=list(reuse or []),
+    )
+    try:
+        records = run_reach_eval(cfg, progress=typer.echo)
+    except ValueError as e:
+        typer.secho(str(e), fg="red", err=True)
+        raise typer.Exit(2) from None
+    specs = {m.key: m.spec for m in method_list}
+    write_reach_results(out, records, specs, seed_list, task_list, plots=not no_plots)
     typer.echo((out / "table.md").read_text(encoding="utf-8"))
     typer.echo(f"results: {out / 'table.md'}, {out / 'results.json'}, {out / 'plots'}")
 

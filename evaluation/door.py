@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
-import time
-from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +28,9 @@ from evaluation.episodes import (
     run_episode,
     write_record,
 )
+from evaluation.folder import check_folder, reuse_finished
 from evaluation.methods import Method
+from evaluation.pool import Job, run_jobs
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +61,12 @@ class EvalConfig:
         }
 
 
-def method_mission(base: dict[str, Any], m: Method, size: int | None) -> dict[str, Any]:
-    """The base mission (as parsed YAML) flown with method ``m``."""
+def method_mission(
+    base: dict[str, Any], m: Method, size: int | None, keep_base_options: bool = False
+) -> dict[str, Any]:
+    """The base mission (as parsed YAML) flown with method ``m``. ``keep_base_options``:
+    when the method's foresight backend is the base's, start from the base's options
+    (the reach missions tune their oracle's step sizes)."""
     data = json.loads(json.dumps(base))  # a deep copy of plain data
     if size is not None:
         data.setdefault("camera", {})["width"] = size
@@ -78,39 +81,19 @@ def method_mission(base: dict[str, Any], m: Method, size: int | None) -> dict[st
         i = servo[0]
         steps[i] = {"skill": m.skill, **m.skill_options}
     else:
-        data["foresight"] = {"backend": m.foresight, "options": dict(m.foresight_options)}
+        options = dict(m.foresight_options)
+        old = data.get("foresight") or {}
+        if keep_base_options and old.get("backend") == m.foresight:
+            options = {**(old.get("options") or {}), **options}
+        data["foresight"] = {"backend": m.foresight, "options": options}
         for i in servo:
             if m.controller:
+                if steps[i].get("controller", m.controller) != m.controller:
+                    # as `i2s-flight mission --controller`: the options belong to the old one
+                    steps[i].pop("controller_options", None)
                 steps[i]["controller"] = m.controller
     data["name"] = f"{data.get('name', 'mission')}_{m.key}".replace("-", "_").replace(".", "_")
     return data
-
-
-def _check_folder(cfg: EvalConfig) -> None:
-    path = cfg.out / "eval.json"
-    mine = cfg.identity()
-    if path.exists():
-        try:
-            theirs = json.loads(path.read_text(encoding="utf-8"))["identity"]
-        except (OSError, ValueError, KeyError) as e:
-            raise ValueError(f"{path}: unreadable ({e}); use a new --out folder") from e
-        diffs = [k for k in mine if theirs.get(k) != mine[k]]
-        diffs = [k for k in diffs if not (k == "methods" and _methods_subset(theirs, mine))]
-        if diffs:
-            raise ValueError(
-                f"{cfg.out} holds an evaluation with other settings ({', '.join(diffs)} "
-                "differ); use a new --out folder or the same arguments"
-            )
-        merged = {**theirs.get("methods", {}), **mine["methods"]}
-        mine = {**mine, "methods": merged}
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"identity": mine}, indent=1) + "\n", encoding="utf-8")
-
-
-def _methods_subset(theirs: dict[str, Any], mine: dict[str, Any]) -> bool:
-    """Methods may be added to a folder; a key must keep meaning the same method."""
-    old = theirs.get("methods", {})
-    return all(old.get(k, v) == v for k, v in mine["methods"].items())
 
 
 def write_missions(cfg: EvalConfig) -> dict[str, Path]:
@@ -129,34 +112,27 @@ def write_missions(cfg: EvalConfig) -> dict[str, Path]:
 
 def _reuse(cfg: EvalConfig) -> int:
     """Copy finished episodes of the same mission, size and method spec from other folders."""
-    mine = cfg.identity()
-    copied = 0
-    for folder in cfg.reuse:
-        try:
-            theirs = json.loads((folder / "eval.json").read_text(encoding="utf-8"))["identity"]
-        except (OSError, ValueError, KeyError) as e:
-            raise ValueError(f"--reuse {folder}: not a results folder ({e})") from e
-        if any(theirs.get(k) != mine[k] for k in ("task", "mission_text", "size")):
-            raise ValueError(
-                f"--reuse {folder}: another mission or size; its episodes do not apply"
-            )
+
+    def pairs(folder: Path, theirs: dict[str, Any]) -> Iterator[tuple[Path, Path]]:
         for m in cfg.methods:
-            if theirs.get("methods", {}).get(m.key) != m.spec:
-                continue
-            for s in cfg.seeds:
-                src, dst = record_path(folder, m.key, s), record_path(cfg.out, m.key, s)
-                if read_record(dst) is None and read_record(src) is not None:
-                    dst.parent.mkdir(parents=True, exist_ok=True)
-                    shutil.copyfile(src, dst)
-                    copied += 1
-    return copied
+            if theirs.get("methods", {}).get(m.key) == m.spec:
+                for s in cfg.seeds:
+                    yield record_path(folder, m.key, s), record_path(cfg.out, m.key, s)
+
+    return reuse_finished(
+        cfg.reuse,
+        cfg.identity(),
+        ("task", "mission_text", "size"),
+        pairs,
+        lambda p: read_record(p) is not None,
+    )
 
 
 def run_eval(cfg: EvalConfig, progress: Callable[[str], None] = print) -> list[EpisodeRecord]:
     """Fly what is missing and return every record of (methods x seeds), in order."""
     if cfg.jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {cfg.jobs}")
-    _check_folder(cfg)
+    check_folder(cfg.out, cfg.identity())
     missions = write_missions(cfg)
     reused = _reuse(cfg)
     todo = [
@@ -172,36 +148,17 @@ def run_eval(cfg: EvalConfig, progress: Callable[[str], None] = print) -> list[E
         f"eval door: {len(cfg.methods)} methods x {len(cfg.seeds)} seeds = {total} episodes, "
         f"{total - len(todo)} already done, {len(todo)} to fly with {cfg.jobs} job(s) -> {cfg.out}"
     )
-    t0 = time.monotonic()
-    done = 0
-    with ThreadPoolExecutor(max_workers=cfg.jobs) as pool:
-        pending: dict[Future[EpisodeRecord], tuple[Method, int]] = {}
-        queue = list(todo)
-        while queue or pending:
-            while queue and len(pending) < cfg.jobs:
-                m, s = queue.pop(0)
-                f = pool.submit(
-                    run_episode, missions[m.key], m.key, s, cfg.out, cfg.episode_timeout_s
-                )
-                pending[f] = (m, s)
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for f in finished:
-                m, s = pending.pop(f)
-                try:
-                    rec = f.result()
-                except Exception as e:  # a bug in the runner itself: still a recorded failure
-                    rec = EpisodeRecord(
-                        m.key, s, False, "crashed", None, error=f"{type(e).__name__}: {e}"
-                    )
-                write_record(cfg.out, rec)
-                done += 1
-                elapsed = time.monotonic() - t0
-                eta = elapsed / done * (len(todo) - done)
-                detail = f" ({rec.error[:120]})" if rec.error and not rec.success else ""
-                progress(
-                    f"[{done}/{len(todo)}] {m.key} seed {s}: {rec.outcome}{detail}, "
-                    f"{rec.wall_s:.0f} s wall; elapsed {elapsed / 60:.1f} min, eta {eta / 60:.1f} min"
-                )
+
+    def job(m: Method, s: int) -> Job[EpisodeRecord]:
+        return Job(
+            label=f"{m.key} seed {s}",
+            run=lambda _slot: run_episode(
+                missions[m.key], m.key, s, cfg.out, cfg.episode_timeout_s
+            ),
+            failed=lambda err: EpisodeRecord(m.key, s, False, "crashed", None, error=err),
+        )
+
+    run_jobs([job(m, s) for m, s in todo], cfg.jobs, lambda r: write_record(cfg.out, r), progress)
     records = []
     for s in cfg.seeds:
         for m in cfg.methods:

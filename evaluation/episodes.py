@@ -51,10 +51,14 @@ def record_path(out: Path, method_key: str, seed: int) -> Path:
 
 
 def write_record(out: Path, rec: EpisodeRecord) -> Path:
-    path = record_path(out, rec.method, rec.seed)
+    return write_json_atomic(record_path(out, rec.method, rec.seed), rec.to_json())
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> Path:
+    """Write ``path`` so that a reader sees the old file or the whole new one (resume)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(rec.to_json(), indent=1) + "\n", encoding="utf-8")
+    tmp.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
     os.replace(tmp, path)
     return path
 
@@ -126,18 +130,38 @@ def _record_from_run(
     )
 
 
-def run_episode(
+@dataclass(frozen=True)
+class MissionRun:
+    """What one ``i2s-flight mission`` child left: its run folder, exit code, error."""
+
+    run_dir: Path | None
+    exit_code: int | None
+    error: str  # "" when the child exited 0 or 1 and wrote its summary
+    wall_s: float
+
+    def summary(self) -> dict[str, Any]:
+        """The run's summary.json, or {} when there is none (crashed, killed)."""
+        if self.run_dir is None:
+            return {}
+        try:
+            data = json.loads((self.run_dir / "summary.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return {}
+        return data if isinstance(data, dict) else {}
+
+
+def run_mission_process(
     mission_path: Path,
-    method_key: str,
     seed: int,
-    out: Path,
+    runs: Path,
     timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S,
-) -> EpisodeRecord:
-    """Fly ``mission_path`` on ``seed`` with ``i2s-flight mission`` in a child process."""
-    runs = out / "runs" / method_key / str(seed)
+    env_extra: dict[str, str] | None = None,
+) -> MissionRun:
+    """``i2s-flight mission mission_path --seed seed`` in a child process, run folders
+    under ``runs`` (its output in ``runs/mission.log``); killed after ``timeout_s``."""
     runs.mkdir(parents=True, exist_ok=True)
     log_path = runs / "mission.log"
-    env = dict(os.environ)
+    env = {**os.environ, **(env_extra or {})}
     env.setdefault("OMP_NUM_THREADS", "1")  # parallel episodes share the cores
     cmd = [sys.executable, "-c", _CLI, "mission", str(mission_path), "--seed", str(seed)]
     cmd += ["--out", str(runs), "--no-live", "--no-plots"]
@@ -163,7 +187,19 @@ def run_episode(
         error = f"exit {code}: " + _tail(log_path)
     elif not error and (run_dir is None or not (run_dir / "summary.json").is_file()):
         error = f"no flight summary written (exit {code}): " + _tail(log_path)
-    return _record_from_run(method_key, seed, run_dir, code, error, wall_s)
+    return MissionRun(run_dir, code, error, wall_s)
+
+
+def run_episode(
+    mission_path: Path,
+    method_key: str,
+    seed: int,
+    out: Path,
+    timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S,
+) -> EpisodeRecord:
+    """Fly ``mission_path`` on ``seed`` with ``i2s-flight mission`` in a child process."""
+    run = run_mission_process(mission_path, seed, out / "runs" / method_key / str(seed), timeout_s)
+    return _record_from_run(method_key, seed, run.run_dir, run.exit_code, run.error, run.wall_s)
 
 
 def _tail(path: Path, n_chars: int = 600) -> str:

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 from evaluation.episodes import EpisodeRecord
 
 if TYPE_CHECKING:
+    from evaluation.reach_report import ReachRow
     from evaluation.report import MethodRow
 
 
@@ -66,3 +67,44 @@ def plot_results(
         fig.savefig(written[-1], dpi=120)
         plt.close(fig)
     return written
+
+
+def plot_reach_success(
+    folder: Path, rows: Sequence[ReachRow], specs: dict[str, str], tasks: Sequence[str]
+) -> Path:
+    """Grouped bars: success rate (95% Wilson interval) per task, one bar per method,
+    and the methods' overall rates as the last group."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from evaluation.reach_report import ALL_TASKS
+
+    folder.mkdir(parents=True, exist_ok=True)
+    groups = [*tasks, ALL_TASKS]
+    x = np.arange(len(groups))
+    width = 0.8 / max(1, len(specs))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len(groups)), 3.8))
+    for i, (key, spec) in enumerate(specs.items()):
+        by_task = {r.task: r for r in rows if r.method == key}
+        found = [by_task.get(g) for g in groups]
+        rates = [r.rate if r else 0.0 for r in found]
+        err = [
+            [max(0.0, r.rate - r.ci_low) if r else 0.0 for r in found],
+            [max(0.0, r.ci_high - r.rate) if r else 0.0 for r in found],
+        ]
+        ax.bar(x + (i - (len(specs) - 1) / 2) * width, rates, width, yerr=err, capsize=3,
+               label=spec)  # fmt: skip
+    ax.set_xticks(x, groups)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate (95% CI)")
+    ax.set_title("reach: success by task and method")
+    ax.legend(fontsize=7)
+    ax.tick_params(axis="x", labelrotation=15)
+    fig.tight_layout()
+    path = folder / "success_by_task.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -3,6 +3,7 @@
 ``OUT/table.md``     success rate with its 95% Wilson interval, collisions, time to cross
 ``OUT/results.json`` the summary rows and every episode record
 ``OUT/plots/``       success by method; photometric error and speeds per step on one scene
+With learned models trained on several ``n``, the n ablation too (:mod:`.ablation`).
 
 Nothing here depends on wall time, so the same episodes give the same files.
 """
@@ -95,14 +96,20 @@ def write_results(
     plot_seed: int | None = None,
     plots: bool = True,
 ) -> list[MethodRow]:
+    from evaluation.ablation import report_ablation  # the n ablation (Fig. 3b), if any
+
     rows = summarise(records, specs)
-    (out / "table.md").write_text(markdown_table(rows, seeds), encoding="utf-8")
+    ablation, ablation_md = report_ablation(records, specs)
+    table = markdown_table(rows, seeds) + (f"\n{ablation_md}" if ablation_md else "")
+    (out / "table.md").write_text(table, encoding="utf-8")
     data: dict[str, Any] = {
         "seeds": list(seeds),
         "methods": specs,
         "summary": [{**r.__dict__, "rate": r.rate} for r in rows],
         "episodes": [r.to_json() for r in records],
     }
+    if ablation is not None:
+        data["ablation_n"] = ablation.to_json()
     (out / "results.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
     if plots:
         from evaluation.plots import plot_results
@@ -110,4 +117,6 @@ def write_results(
         plot_results(
             out / "plots", rows, records, specs, plot_seed if plot_seed is not None else min(seeds)
         )
+        if ablation is not None:
+            ablation.plot(out / "plots")
     return rows

@@ -2,8 +2,8 @@
 
 ``i2s-flight eval doc RESULTS_DIR [RESULTS_DIR ...] --to docs/results.md`` copies each
 folder's plots next to the page (``docs/results/<folder name>/``) and writes the page:
-per folder its table, the command that made it (from ``eval.json``), the seeds, and the
-plots. Rerunning on the same folders writes the same page.
+per folder (a door or a reach evaluation) its table, the command that made it (from
+``eval.json``), the seeds, and the plots. Rerunning on the same folders writes the same page.
 """
 
 from __future__ import annotations
@@ -33,9 +33,10 @@ def _section(folder: Path, page: Path) -> str:
     methods, options = _command_methods(list(ident.get("methods", {}).values()))
     size = f" --size {ident['size']}" if ident.get("size") else ""
     task = ident.get("task", "door")
+    tasks = f" --tasks {','.join(results['tasks'])}" if results.get("tasks") else ""
     cmd = (
-        f"i2s-flight eval {task} --seeds {_seed_text(seeds)} --methods {methods}{options}{size} "
-        f"--out {folder.name}"
+        f"i2s-flight eval {task} --seeds {_seed_text(seeds)}{tasks} --methods {methods}"
+        f"{options}{size} --out {folder.name}"
     )
     lines = [f"## {folder.name}", "", "```sh", cmd, "```", "", table_path.read_text().strip(), ""]
     plots = sorted((folder / "plots").glob("*.png")) if (folder / "plots").is_dir() else []

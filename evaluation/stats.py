@@ -20,3 +20,14 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def quat_chord_to_deg(d: float) -> float:
+    """The rotation angle (degrees) of a quaternion-difference norm ``min(|q - q*|, |q + q*|)``.
+
+    Unit quaternions ``theta`` apart as rotations are ``theta / 2`` apart on the sphere, so
+    their chord is ``2 sin(theta / 4)``: the judge's tolerance 0.03 is about 3.4 degrees.
+    """
+    if not 0.0 <= d <= math.sqrt(2.0) + 1e-9:  # the min of the two chords is <= sqrt(2)
+        raise ValueError(f"quat_chord_to_deg: expected 0 <= d <= sqrt(2), got {d}")
+    return math.degrees(4.0 * math.asin(min(d, math.sqrt(2.0)) / 2.0))

@@ -982,6 +982,10 @@ class _Trainer:
         extra = dict(info.extra)
         extra["training"] = {
             "data": str(Path(cfg.data).resolve()),
+            # The dataset's n (frames per sequence) and identity: the n ablation
+            # (evaluation/ablation.py) groups models by it.
+            "frames_per_episode": self.ds.manifest.frames_per_episode,
+            "data_fingerprint": self.ds.manifest.fingerprint,
             "steps": self.step,
             "vae_steps": self.vae_step,
             "image_size": cfg.image_size,
