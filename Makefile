@@ -11,8 +11,10 @@ TORCH   ?= torch==2.13.0
 EXTRAS  ?= sim,ml,plots,dev
 SEED    ?= 7
 PYTEST_ARGS ?=
+SOAK_MINUTES ?= 10
+FUZZ_SECONDS ?= 30
 
-.PHONY: fly test test-flights test-slow lint bench install clean
+.PHONY: fly test test-flights test-slow lint bench install clean soak fuzz
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -41,8 +43,17 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
+# The soak flight: repeated door missions with injected faults, then the invariant report.
+soak: $(STAMP)
+	$(BIN)/python -m soak --minutes $(SOAK_MINUTES)
+
+# make bench BENCH_ARGS=--quick (a 3-4 minute smoke check), BENCH_ARGS="--only servo_step"
 bench: $(STAMP)
-	for b in sitl_rtf servo_step closed_loop control_loop foresight; do $(BIN)/python benchmarks/$$b.py || exit 1; done
+	$(BIN)/python benchmarks/run_all.py $(BENCH_ARGS)
+
+# Each atheris fuzzer for FUZZ_SECONDS, then a table (needs EXTRAS=sim,ml,plots,dev,fuzz).
+fuzz: $(STAMP)
+	$(BIN)/python -m fuzz --all --seconds $(FUZZ_SECONDS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -57,7 +57,7 @@ def transform_from(values: Any, name: str) -> np.ndarray:
     ``name`` otherwise."""
     try:
         T = np.asarray(values, dtype=np.float64).reshape(4, 4)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond a float
         raise ValueError(f"{name}: expected 16 numbers (row-major 4x4), got {values!r}") from None
     R = T[:3, :3]
     if (

@@ -50,7 +50,13 @@ class ArmTelemetry:
     @classmethod
     def from_json(cls, obj: dict[str, Any]) -> ArmTelemetry:
         t_s = obj.get("t_s")
-        if isinstance(t_s, bool) or not isinstance(t_s, (int, float)) or not math.isfinite(t_s):
+        # An int of 400 digits is valid JSON but no float (isfinite would overflow): refused.
+        if (
+            isinstance(t_s, bool)
+            or not isinstance(t_s, (int, float))
+            or (isinstance(t_s, int) and abs(t_s) >= 2**1023)
+            or not math.isfinite(t_s)
+        ):
             raise PayloadError(f"state.t_s: expected a finite number, got {t_s!r}")
         try:
             T = transform_from(obj.get("T_base_cam"), "state.T_base_cam")
