@@ -8,7 +8,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on this kind of machine's disk; an open range would pull a
 # multi-GB CUDA build, so torch is pinned and installed first.
 TORCH   ?= torch==2.13.0
-EXTRAS  ?= sim,ml,plots,dev
+EXTRAS  ?= sim,ml,plots,dev,fuzz
 SEED    ?= 7
 PYTEST_ARGS ?=
 SOAK_MINUTES ?= 10
@@ -51,7 +51,7 @@ soak: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py $(BENCH_ARGS)
 
-# Each atheris fuzzer for FUZZ_SECONDS, then a table (needs EXTRAS=sim,ml,plots,dev,fuzz).
+# Each atheris fuzzer for FUZZ_SECONDS, then a table (the fuzz extra: atheris).
 fuzz: $(STAMP)
 	$(BIN)/python -m fuzz --all --seconds $(FUZZ_SECONDS)
 
