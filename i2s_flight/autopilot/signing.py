@@ -194,6 +194,8 @@ def write_key_file(
     key = SigningKey(secret if secret is not None else secrets.token_bytes(KEY_LEN), str(p))
     flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
     try:
+        # A new folder is private too (~/.config/i2s/): the key's name is no one's business.
+        p.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         fd = os.open(p, flags, 0o600)
     except FileExistsError:
         raise SigningKeyError(
