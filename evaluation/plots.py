@@ -61,7 +61,10 @@ def plot_results(
         ax.set_xlabel("control step")
         ax.set_ylabel(ylabel)
         ax.set_title(f"scene {scene_seed}")
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:  # no servo steps at all: an empty panel
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "no servo steps", ha="center", va="center", transform=ax.transAxes)
         fig.tight_layout()
         written.append(folder / f"{name}_seed{scene_seed}.png")
         fig.savefig(written[-1], dpi=120)
