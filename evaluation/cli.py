@@ -11,17 +11,34 @@ eval_app = typer.Typer(
     help="Evaluate methods on held-out scenes and write a results folder.", no_args_is_help=True
 )
 
+# The options every eval command takes, said once.
+Seeds = Annotated[str, typer.Option(help="World seeds: A-B (inclusive), A,B,C or a mix.")]
+Out = Annotated[Path, typer.Option(help="Results folder (new, or one to resume).")]
+AllowTrainingSeeds = Annotated[
+    bool,
+    typer.Option("--allow-training-seeds", help="Accept seeds below 1,000,000 (training scenes)."),
+]
+MethodOption = Annotated[
+    list[str] | None,
+    typer.Option(help="KIND.KEY=VALUE for every method of a kind, e.g. ip2p.steps=20."),
+]
+Reuse = Annotated[
+    list[Path] | None,
+    typer.Option(help="Take finished episodes (same missions, size, method) from this folder."),
+]
+NoPlots = Annotated[bool, typer.Option("--no-plots", help="Skip the plots.")]
+
 
 @eval_app.command("door")
 def eval_door(
-    seeds: Annotated[str, typer.Option(help="World seeds: A-B (inclusive), A,B,C or a mix.")],
+    seeds: Seeds,
     methods: Annotated[
         str,
         typer.Option(
             help="Comma-separated: oracle, rtvs-final, cam-axis, ip2p:DIR, pose-diffusion:DIR."
         ),
     ],
-    out: Annotated[Path, typer.Option(help="Results folder (new, or one to resume).")],
+    out: Out,
     jobs: Annotated[int, typer.Option(help="Episodes flown in parallel.")] = 1,
     mission: Annotated[
         Path | None,
@@ -36,21 +53,10 @@ def eval_door(
     episode_timeout_s: Annotated[
         float, typer.Option(help="Wall-time limit of one episode, s.")
     ] = 1200.0,
-    allow_training_seeds: Annotated[
-        bool,
-        typer.Option(
-            "--allow-training-seeds", help="Accept seeds below 1,000,000 (training rooms)."
-        ),
-    ] = False,
-    method_option: Annotated[
-        list[str] | None,
-        typer.Option(help="KIND.KEY=VALUE for every method of a kind, e.g. ip2p.steps=20."),
-    ] = None,
-    reuse: Annotated[
-        list[Path] | None,
-        typer.Option(help="Take finished episodes (same mission, size, method) from this folder."),
-    ] = None,
-    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the plots.")] = False,
+    allow_training_seeds: AllowTrainingSeeds = False,
+    method_option: MethodOption = None,
+    reuse: Reuse = None,
+    no_plots: NoPlots = False,
 ) -> None:
     """Fly every method on the same door scenes (each episode in its own process with its
     own embedded SITL) and write table.md, results.json and plots/ to --out. Rerun the
@@ -115,11 +121,11 @@ def _seeds_and_methods(
 
 @eval_app.command("reach")
 def eval_reach(
-    seeds: Annotated[str, typer.Option(help="World seeds: A-B (inclusive), A,B,C or a mix.")],
+    seeds: Seeds,
     methods: Annotated[
         str, typer.Option(help="Comma-separated: oracle, rtvs-final, cam-axis, ip2p:DIR.")
     ],
-    out: Annotated[Path, typer.Option(help="Results folder (new, or one to resume).")],
+    out: Out,
     tasks: Annotated[
         str, typer.Option(help="all, or comma-separated: red_cube, charger, window, ...")
     ] = "all",
@@ -137,21 +143,10 @@ def eval_reach(
     episode_timeout_s: Annotated[
         float, typer.Option(help="Wall-time limit of one episode, s.")
     ] = 300.0,
-    allow_training_seeds: Annotated[
-        bool,
-        typer.Option(
-            "--allow-training-seeds", help="Accept seeds below 1,000,000 (training scenes)."
-        ),
-    ] = False,
-    method_option: Annotated[
-        list[str] | None,
-        typer.Option(help="KIND.KEY=VALUE for every method of a kind, e.g. ip2p.steps=20."),
-    ] = None,
-    reuse: Annotated[
-        list[Path] | None,
-        typer.Option(help="Take finished episodes (same missions, size, method) from this folder."),
-    ] = None,
-    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the plots.")] = False,
+    allow_training_seeds: AllowTrainingSeeds = False,
+    method_option: MethodOption = None,
+    reuse: Reuse = None,
+    no_plots: NoPlots = False,
 ) -> None:
     """Run every method on the same held-out scenes of each reach task (each episode an
     i2s-flight mission process with its own simulated arm agent) and write table.md,
