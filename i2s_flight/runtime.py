@@ -28,6 +28,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from i2s_flight.ack_pacer import AckPacer
 from i2s_flight.autopilot.base import Autopilot, AutopilotError, Telemetry
 from i2s_flight.camera.base import Camera, CameraError, CameraTimeout
 
@@ -131,6 +132,7 @@ class FlightRuntime(FaultScope):
         self._frame: Frame | None = None
         self._frame_cond = asyncio.Condition()
         self._consumers = 0
+        self._ack_pacer = AckPacer()  # unread frames are acknowledged at real time
         self._stopping = False  # run() is ending: the camera pump returns
 
     # --- time -------------------------------------------------------------------------
@@ -286,6 +288,10 @@ class FlightRuntime(FaultScope):
                         self._frame = frame
                         self._frame_cond.notify_all()
                     if self._consumers == 0:
+                        if getattr(self.camera, "lockstep", False):
+                            delay_s = self._ack_pacer.delay_s(frame.stamp_s, self._wall())
+                            if delay_s > 0.0:
+                                await asyncio.sleep(delay_s)
                         self.camera.done(frame)
                     if self._stopping:
                         return
@@ -472,3 +478,4 @@ class _Consumer:
 
     def __exit__(self, *exc: object) -> None:
         self.rt._consumers -= 1
+        self.rt._ack_pacer.reset()

@@ -94,6 +94,11 @@ class ZenohCamera(BufferedCamera):
             session, self._session = self._session, None
             await asyncio.to_thread(session.close)
 
+    @property
+    def lockstep(self) -> bool:
+        """Frames are acknowledged (a lockstep simulator waits for each)."""
+        return self._lockstep
+
     def done(self, frame: Frame) -> None:
         """In lockstep, acknowledge ``frame.index`` so the simulator steps on."""
         if self._ack_pub is not None:
