@@ -12,7 +12,7 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -253,3 +253,21 @@ def assert_released(ports: MavlinkPorts) -> None:
             s.bind((host, port))  # raises if a socket leaked
         finally:
             s.close()
+
+
+@contextlib.contextmanager
+def running(sim: Simulator, dialect: str = "common") -> Iterator[MavClient]:
+    """``sim`` started, with a ground-station client on its API link that has heard a
+    HEARTBEAT. On exit both stop, and the sim must have ended sound: no loop error, no
+    internal error, its threads gone and its ports free."""
+    client = MavClient(sim.ports.api_remote, dialect=dialect)
+    sim.start()
+    try:
+        client.heartbeat(timeout_s=5.0)
+        yield client
+    finally:
+        client.close()
+        sim.stop()
+    assert sim.error is None, f"sim loop died: {sim.error!r}"
+    assert sim.endpoint.stats["internal_errors"] == 0
+    assert_released(sim.ports)

@@ -11,7 +11,7 @@ import pytest
 
 from sitl.commander import NavMode
 from sitl.sim import Simulator
-from tests.sitl._mav_client import MavClient, assert_released, make_sim
+from tests.sitl._mav_client import MavClient, make_sim, running
 
 ACCEPTED, FAILED = 0, 4
 GUIDED, LOITER, RTL, LAND, STABILIZE = 4, 5, 6, 9, 0
@@ -20,17 +20,8 @@ GUIDED, LOITER, RTL, LAND, STABILIZE = 4, 5, 6, 9, 0
 @pytest.fixture
 def ardu(request: pytest.FixtureRequest) -> Iterator[tuple[Simulator, MavClient]]:
     sim = make_sim(request.param, autopilot="ardupilot")
-    client = MavClient(sim.ports.api_remote, dialect="ardupilotmega")
-    sim.start()
-    try:
-        client.heartbeat(timeout_s=5.0)
+    with running(sim, dialect="ardupilotmega") as client:
         yield sim, client
-    finally:
-        client.close()
-        sim.stop()
-    assert sim.error is None, f"sim loop died: {sim.error!r}"
-    assert sim.endpoint.stats["internal_errors"] == 0
-    assert_released(sim.ports)
 
 
 def _mode(c: MavClient, number: int) -> int:

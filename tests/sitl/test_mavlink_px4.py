@@ -18,7 +18,7 @@ import pytest
 from sitl.mavlink_px4 import MavlinkPorts
 from sitl.params import ParamStore, decode_bytewise, encode_bytewise
 from sitl.sim import Simulator
-from tests.sitl._mav_client import NAN, MavClient, assert_released, make_sim
+from tests.sitl._mav_client import NAN, MavClient, make_sim, running
 
 MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = (
     0,
@@ -32,17 +32,8 @@ MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_DENIED, MAV_RES
 def px4(request: pytest.FixtureRequest) -> Iterator[tuple[Simulator, MavClient]]:
     instance = request.param
     sim = make_sim(instance)
-    client = MavClient(sim.ports.api_remote)
-    sim.start()
-    try:
-        client.heartbeat(timeout_s=5.0)
+    with running(sim) as client:
         yield sim, client
-    finally:
-        client.close()
-        sim.stop()
-    assert sim.error is None, f"sim loop died: {sim.error!r}"
-    assert sim.endpoint.stats["internal_errors"] == 0
-    assert_released(sim.ports)
 
 
 def _alt(client: MavClient) -> float:

@@ -24,7 +24,7 @@ from i2s_flight.autopilot.signing import (
     mavlink_timestamp_now,
 )
 from sitl.sim import Simulator
-from tests.sitl._mav_client import NAN, MavClient, assert_released, make_sim
+from tests.sitl._mav_client import NAN, MavClient, make_sim, running
 
 ARM = common.MAV_CMD_COMPONENT_ARM_DISARM
 ACCEPTED = common.MAV_RESULT_ACCEPTED
@@ -62,17 +62,8 @@ def signed_sim() -> Iterator[tuple[Simulator, MavClient]]:
     """A PX4 shim with KEY (SETUP_SIGNING not allowed) and a ground station listening."""
     sim = make_sim(200)
     sim.endpoint.configure_signing(KEY)
-    client = MavClient(sim.ports.api_remote)
-    sim.start()
-    try:
-        client.heartbeat(timeout_s=5.0)
+    with running(sim) as client:
         yield sim, client
-    finally:
-        client.close()
-        sim.stop()
-    assert sim.error is None, f"sim loop died: {sim.error!r}"
-    assert sim.endpoint.stats["internal_errors"] == 0
-    assert_released(sim.ports)
 
 
 def test_unsigned_and_wrongly_signed_commands_are_refused_signed_ones_obeyed(
