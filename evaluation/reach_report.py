@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from evaluation.reach_episodes import ReachRecord
-from evaluation.stats import wilson_interval
+from evaluation.report import fmt_value
+from evaluation.stats import tally
 
 ALL_TASKS = "all"  # the task column of a method's overall row
 
@@ -57,17 +58,11 @@ def _mean(xs: Sequence[float | None], scale: float = 1.0) -> float | None:
 
 def _row(task: str, key: str, spec: str, recs: Sequence[ReachRecord]) -> ReachRow:
     ok = [r for r in recs if r.success]
-    lo, hi = wilson_interval(len(ok), len(recs))
     return ReachRow(
         task=task,
         method=key,
         spec=spec,
-        episodes=len(recs),
-        successes=len(ok),
-        ci_low=lo,
-        ci_high=hi,
-        collisions=sum(r.outcome == "collision" for r in recs),
-        crashed=sum(r.outcome in ("crashed", "timeout") for r in recs),
+        **tally(recs),
         judged=sum(r.lin_err_m is not None for r in recs),
         mean_lin_err_cm=_mean([r.lin_err_m for r in recs], 100.0),
         mean_rot_err=_mean([r.rot_err for r in recs]),
@@ -93,10 +88,6 @@ def summarise_reach(
     return rows
 
 
-def _fmt(x: float | None, digits: int = 1) -> str:
-    return "-" if x is None else f"{x:.{digits}f}"
-
-
 def reach_table(rows: Sequence[ReachRow], seeds: Sequence[int], tasks: Sequence[str]) -> str:
     seed_text = f"{min(seeds)}-{max(seeds)}" if seeds else "-"
     lines = [
@@ -116,8 +107,8 @@ def reach_table(rows: Sequence[ReachRow], seeds: Sequence[int], tasks: Sequence[
         lines.append(
             f"| {task} | {r.spec} | {r.successes}/{r.episodes} ({r.rate:.0%}) | "
             f"{r.ci_low:.2f}-{r.ci_high:.2f} | {r.collisions} | {r.crashed} | "
-            f"{_fmt(r.mean_lin_err_cm)} | {_fmt(r.mean_rot_err, 3)} | "
-            f"{_fmt(r.mean_rot_err_deg)} | {_fmt(r.mean_servo_time_s)} |"
+            f"{fmt_value(r.mean_lin_err_cm)} | {fmt_value(r.mean_rot_err, 3)} | "
+            f"{fmt_value(r.mean_rot_err_deg)} | {fmt_value(r.mean_servo_time_s)} |"
         )
     lines += [
         "",

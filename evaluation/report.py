@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from evaluation.episodes import EpisodeRecord
-from evaluation.stats import wilson_interval
+from evaluation.stats import tally
 
 
 @dataclass(frozen=True)
@@ -47,19 +47,13 @@ def summarise(records: Sequence[EpisodeRecord], specs: dict[str, str]) -> list[M
         if not recs:
             continue
         ok = [r for r in recs if r.success]
-        lo, hi = wilson_interval(len(ok), len(recs))
         times = [r.time_to_cross_s for r in ok if r.time_to_cross_s is not None]
         subgoals = [r.subgoals for r in recs if r.subgoals is not None]
         rows.append(
             MethodRow(
                 method=key,
                 spec=spec,
-                episodes=len(recs),
-                successes=len(ok),
-                ci_low=lo,
-                ci_high=hi,
-                collisions=sum(r.outcome == "collision" for r in recs),
-                crashed=sum(r.outcome in ("crashed", "timeout") for r in recs),
+                **tally(recs),
                 mean_time_to_cross_s=statistics.mean(times) if times else None,
                 mean_subgoals=statistics.mean(subgoals) if subgoals else None,
             )
@@ -67,7 +61,7 @@ def summarise(records: Sequence[EpisodeRecord], specs: dict[str, str]) -> list[M
     return rows
 
 
-def _fmt(x: float | None, digits: int = 1) -> str:
+def fmt_value(x: float | None, digits: int = 1) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
@@ -83,7 +77,7 @@ def markdown_table(rows: Sequence[MethodRow], seeds: Sequence[int]) -> str:
         lines.append(
             f"| {r.spec} | {r.successes}/{r.episodes} ({r.rate:.0%}) | "
             f"{r.ci_low:.2f}-{r.ci_high:.2f} | {r.collisions} | {r.crashed} | "
-            f"{_fmt(r.mean_time_to_cross_s)} | {_fmt(r.mean_subgoals)} |"
+            f"{fmt_value(r.mean_time_to_cross_s)} | {fmt_value(r.mean_subgoals)} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -3,6 +3,18 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any, Protocol
+
+
+class Outcome(Protocol):
+    """What every episode record (door, reach) says of how it ended."""
+
+    @property
+    def success(self) -> bool: ...
+
+    @property
+    def outcome(self) -> str: ...
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -31,3 +43,19 @@ def quat_chord_to_deg(d: float) -> float:
     if not 0.0 <= d <= math.sqrt(2.0) + 1e-9:  # the min of the two chords is <= sqrt(2)
         raise ValueError(f"quat_chord_to_deg: expected 0 <= d <= sqrt(2), got {d}")
     return math.degrees(4.0 * math.asin(min(d, math.sqrt(2.0)) / 2.0))
+
+
+def tally(records: Sequence[Outcome]) -> dict[str, Any]:
+    """The counts every results row starts with, as row fields: episodes, successes with
+    their Wilson interval, collisions, and crashed (the episode itself failed to run:
+    an error, a timeout). ``records`` must not be empty."""
+    successes = sum(r.success for r in records)
+    lo, hi = wilson_interval(successes, len(records))
+    return {
+        "episodes": len(records),
+        "successes": successes,
+        "ci_low": lo,
+        "ci_high": hi,
+        "collisions": sum(r.outcome == "collision" for r in records),
+        "crashed": sum(r.outcome in ("crashed", "timeout") for r in records),
+    }
