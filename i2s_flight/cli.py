@@ -44,6 +44,14 @@ def sitl(
     speed: Annotated[
         float, typer.Option(help="Real-time speed factor (ignored with --lockstep).")
     ] = 1.0,
+    deterministic: Annotated[
+        bool,
+        typer.Option(
+            "--deterministic",
+            help="Deterministic lockstep (implies --lockstep): every frame waits for its ack "
+            "and the state at each frame goes out before it, so a seed flies the same flight.",
+        ),
+    ] = False,
     autopilot: Annotated[
         Autopilot, typer.Option(help="MAVLink dialect to impersonate.")
     ] = Autopilot.px4,
@@ -91,8 +99,9 @@ def sitl(
         run_sitl(
             world=world,
             seed=seed,
-            lockstep=lockstep,
+            lockstep=lockstep or deterministic,
             speed=speed,
+            deterministic=deterministic,
             autopilot=autopilot.value,
             instance=instance,
             zenoh_endpoint=None if zenoh == "none" else zenoh,
@@ -140,6 +149,14 @@ def mission(
         bool, typer.Option("--no-live", help="Plain progress lines instead of the live display.")
     ] = False,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the plots.")] = False,
+    deterministic: Annotated[
+        bool,
+        typer.Option(
+            "--deterministic",
+            help="Embedded SITL only: the whole flight on the simulator's frames, so the "
+            "same seed flies the same flight on any machine (what `eval door` uses).",
+        ),
+    ] = False,
 ) -> None:
     """Fly a mission: takeoff, imagine-and-servo, hard-coded skills, land. Without a vehicle
     connection it starts the embedded SITL (door world) and flies there."""
@@ -158,6 +175,7 @@ def mission(
                 out=out,
                 live=not no_live,
                 plots=not no_plots,
+                deterministic=deterministic,
             )
         )
     )

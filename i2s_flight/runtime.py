@@ -13,6 +13,14 @@ Tasks:
 Liveness (camera age, heartbeat age, command age) is measured on the wall clock, since a
 dead simulator stops its own clock too; durations inside skills use :meth:`now`, the
 autopilot's time (sim time on the SITL).
+
+Frame clock (``RuntimeConfig.frame_clock``, for a deterministic lockstep SITL only): the
+whole flight runs on the simulator's frames (:mod:`i2s_flight.frame_clock`). For each
+frame the camera pump waits until the autopilot's telemetry has reached the frame's
+stamp, wakes every waiting skill, lets each take its decision and wait again, sends
+the one governed setpoint for that frame, and only then acknowledges the frame. The
+wall-clock stream stays idle; command age and camera age count in sim time, with
+wall-clock backstops. The same seed then flies the same flight on any machine.
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ from i2s_flight.fault_scope import FaultScope
 from i2s_flight.fault_scope import FlightFault as FlightFault
 from i2s_flight.fault_scope import LinkLost as LinkLost
 from i2s_flight.flightlog import FlightLog
+from i2s_flight.frame_clock import FrameClock
 from i2s_flight.frames import CameraMount, euler_to_matrix, quat_to_matrix
 from i2s_flight.safety import GovernorResult, SafetyLimits, VehicleSnapshot, govern
 from i2s_flight.servo.dof import DofSpec, body_command_from_twist
@@ -69,6 +78,12 @@ class RuntimeConfig:
     telemetry_max_age_s: float = 1.0  # older telemetry: the governor holds ("stale")
     watchdog_period_s: float = 0.05
     telemetry_log_period_s: float = 0.2  # telemetry lines in the flight log (wall)
+    # The flight on a deterministic lockstep simulator's frames (module docstring). The
+    # camera's wall backstop is then camera_stale_backstop_s, and frame_settle_s bounds
+    # how long one frame may wait for the skills (imagining a subgoal included).
+    frame_clock: bool = False
+    frame_settle_s: float = 120.0
+    telemetry_sync_s: float = 2.0  # wall backstop for a frame's telemetry to arrive
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.setpoint_rate_hz <= 50.0:
@@ -85,6 +100,8 @@ class RuntimeConfig:
             "heartbeat_lost_s",
             "command_max_age_s",
             "telemetry_max_age_s",
+            "frame_settle_s",
+            "telemetry_sync_s",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -120,7 +137,7 @@ class FlightRuntime(FaultScope):
         self.config = config or RuntimeConfig()
         self._wall = wall
         self._cmd: BodyVelocityCommand | None = None
-        self._cmd_wall = -math.inf
+        self._cmd_t = -math.inf  # when the command was set, on the age clock (_age_now)
         self._last_sent: BodyVelocityCommand | None = None
         self._offboard = False
         self._init_fault_scope()
@@ -134,25 +151,64 @@ class FlightRuntime(FaultScope):
         self._consumers = 0
         self._ack_pacer = AckPacer()  # unread frames are acknowledged at real time
         self._stopping = False  # run() is ending: the camera pump returns
+        self.frames: FrameClock | None = None
+        if self.config.frame_clock:
+            self.frames = self._frame_clock_for(autopilot, camera)
+        self.telemetry_sync_misses = 0  # frame clock: frames whose telemetry came late
+        self._last_pumped = -1
+        self._last_stamp_s = math.nan
+
+    def _frame_clock_for(self, autopilot: Autopilot, camera: Camera | None) -> FrameClock:
+        if camera is None or not getattr(camera, "lockstep", False):
+            raise ValueError(
+                "RuntimeConfig.frame_clock: needs a lockstep camera (the frames are the "
+                f"clock), got {type(camera).__name__ if camera else None}"
+            )
+        if not hasattr(autopilot, "clock"):
+            raise ValueError(
+                f"RuntimeConfig.frame_clock: the {getattr(autopilot, 'name', autopilot)!r} "
+                "autopilot backend cannot wait on a frame clock; use autopilot: mavlink"
+            )
+        cfg = self.config
+        return FrameClock(stall_s=cfg.camera_stale_backstop_s, settle_s=cfg.frame_settle_s)
+
+    @property
+    def frame_clocked(self) -> bool:
+        """The flight runs on the simulator's frames (a deterministic lockstep SITL)."""
+        return self.frames is not None
 
     # --- time -------------------------------------------------------------------------
     def now(self) -> float:
-        """Autopilot time (sim time on the SITL); wall time until telemetry arrives."""
+        """Autopilot time (sim time on the SITL; the frame's stamp on a frame clock);
+        wall time until telemetry arrives."""
+        if self.frames is not None and math.isfinite(self.frames.now_s()):
+            return self.frames.now_s()
         t = self.autopilot.telemetry().stamp_s
         return float(t) if math.isfinite(t) else self._wall()
+
+    def _age_now(self) -> float:
+        """The clock command ages count on: sim time on a frame clock, else the wall."""
+        return self.now() if self.frames is not None else self._wall()
 
     async def sleep(self, duration_s: float, poll_s: float = 0.02) -> None:
         """Sleep ``duration_s`` on the autopilot's clock."""
         end = self.now() + duration_s
         while self.now() < end:
             self.check()
-            await asyncio.sleep(poll_s)
+            await self.tick(poll_s)
+
+    async def tick(self, period_s: float) -> None:
+        """A skill's refresh wait: ``period_s`` of wall time, or one frame on a frame clock."""
+        if self.frames is not None:
+            await self.frames.park()
+        else:
+            await asyncio.sleep(period_s)
 
     # --- commands ---------------------------------------------------------------------
     def command(self, cmd: BodyVelocityCommand) -> None:
         """The newest desired command; the stream governs and sends it until it ages out."""
         self._cmd = cmd
-        self._cmd_wall = self._wall()
+        self._cmd_t = self._age_now()
 
     def hold(self, source: str = "hold") -> None:
         self.command(BodyVelocityCommand.hold(self.now(), source))
@@ -240,6 +296,8 @@ class FlightRuntime(FaultScope):
         Raises CameraTimeout when none comes within ``timeout_s`` (default: the stale limit).
         Call :meth:`frame_done` once the frame is handled (lockstep sims wait for it).
         """
+        if self.frames is not None:
+            return await self._next_frame_on_frames(after_index)
         sim_clock = self.config.camera_stale_clock == "sim"
         if timeout_s is None:
             timeout_s = (
@@ -267,12 +325,23 @@ class FlightRuntime(FaultScope):
             assert self._frame is not None
             return self._frame
 
+    async def _next_frame_on_frames(self, after_index: int) -> Frame:
+        while True:
+            if self.camera_fault:
+                raise CameraTimeout(f"no new frame after index {after_index}: camera stale")
+            f = self._frame
+            if f is not None and f.index > after_index:
+                return f
+            await self.frames.park()  # type: ignore[union-attr]
+
     @property
     def latest_frame(self) -> Frame | None:
         return self._frame
 
     def frame_done(self, frame: Frame) -> None:
-        if self.camera is not None:
+        """The skill is done with ``frame``; on a frame clock the pump acknowledges it
+        once every skill waits again (so this only matters in plain lockstep)."""
+        if self.camera is not None and self.frames is None:
             self.camera.done(frame)
 
     def consume_frames(self) -> _Consumer:
@@ -281,6 +350,8 @@ class FlightRuntime(FaultScope):
 
     async def _camera_pump(self) -> None:
         assert self.camera is not None
+        if self.frames is not None:
+            return await self._frame_pump()
         while not self._stopping:  # a flag too: some awaits swallow a cancel on Python < 3.12
             try:
                 async for frame in self.camera.frames(timeout_s=1.0):
@@ -306,6 +377,55 @@ class FlightRuntime(FaultScope):
             self._event("camera ended: no more frames")
             return
 
+    async def _frame_pump(self) -> None:
+        """The frame clock's pump (module docstring): telemetry, wake, settle, setpoint, ack."""
+        assert self.camera is not None and self.frames is not None
+        while not self._stopping:
+            try:
+                async for frame in self.camera.frames(timeout_s=1.0):
+                    if frame.index <= self._last_pumped:
+                        continue  # the simulator sent a waiting frame again
+                    self._last_pumped = frame.index
+                    await self._await_telemetry(frame.stamp_s)
+                    async with self._frame_cond:
+                        self._frame = frame
+                        self._frame_cond.notify_all()
+                    await self.frames.advance(frame.stamp_s)
+                    if self._offboard and not self.link_lost:
+                        dt_s = frame.stamp_s - self._last_stamp_s
+                        period = 1.0 / self.config.setpoint_rate_hz
+                        await self._send_one(dt_s if math.isfinite(dt_s) and dt_s > 0 else period)
+                    self._last_stamp_s = frame.stamp_s
+                    self.camera.done(frame)
+                    if self._stopping:
+                        return
+            except CameraTimeout:
+                continue
+            except CameraError as e:
+                self.fault("camera_error", str(e))
+                await asyncio.sleep(0.2)
+                continue
+            self._event("camera ended: no more frames")
+            return
+
+    async def _await_telemetry(self, stamp_s: float) -> None:
+        """Until the autopilot's telemetry reaches ``stamp_s`` (the SITL sends the frame's
+        state just before the frame; ms stamps, truncated), or a wall backstop."""
+        deadline = self._wall() + self.config.telemetry_sync_s
+        while not self.autopilot.telemetry().stamp_s >= stamp_s - 0.0015:
+            if self._wall() > deadline:
+                self.telemetry_sync_misses += 1
+                if self.telemetry_sync_misses <= 3:
+                    log.warning(
+                        "frame clock: no telemetry for the frame at %.3f s within %.1f s "
+                        "(last %.3f s); deciding on older telemetry",
+                        stamp_s,
+                        self.config.telemetry_sync_s,
+                        self.autopilot.telemetry().stamp_s,
+                    )
+                return
+            await asyncio.sleep(0.0005)
+
     # --- telemetry for the governor ---------------------------------------------------
     def snapshot(self) -> VehicleSnapshot | None:
         t: Telemetry = self.autopilot.telemetry()
@@ -323,6 +443,8 @@ class FlightRuntime(FaultScope):
 
     # --- the tasks --------------------------------------------------------------------
     async def _setpoint_stream(self) -> None:
+        if self.frames is not None:
+            return  # the frame pump sends one setpoint per frame
         period = 1.0 / self.config.setpoint_rate_hz
         next_wall = self._wall() + period
         last_wall: float | None = None
@@ -345,7 +467,7 @@ class FlightRuntime(FaultScope):
 
     async def _send_one(self, dt_s: float) -> None:
         fresh = (
-            self._cmd is not None and self._wall() - self._cmd_wall <= self.config.command_max_age_s
+            self._cmd is not None and self._age_now() - self._cmd_t <= self.config.command_max_age_s
         )
         requested = (
             self._cmd
@@ -354,7 +476,9 @@ class FlightRuntime(FaultScope):
         )
         # The stream checks the camera's age itself: the hold must not wait for the watchdog.
         stale = self.camera_fault or (
-            self.camera is not None and self.camera.age_s() > self.config.camera_stale_s
+            self.frames is None
+            and self.camera is not None
+            and self.camera.age_s() > self.config.camera_stale_s
         )
         if stale and requested.source not in ("hold", "abort", "land", "skill_hold"):
             requested = BodyVelocityCommand.hold(self.now(), "camera_stale")
@@ -410,6 +534,10 @@ class FlightRuntime(FaultScope):
         assert self.camera is not None
         cfg = self.config
         wall_age = self.camera.age_s()
+        if self.frames is not None:  # frames are the clock: only a frozen simulator is stale
+            return wall_age > cfg.camera_stale_backstop_s, (
+                f"no frame for {wall_age:.2f} s of wall time (backstop {cfg.camera_stale_backstop_s} s)"
+            )
         if cfg.camera_stale_clock == "sim":
             if wall_age > cfg.camera_stale_backstop_s:
                 return (
@@ -430,11 +558,17 @@ class FlightRuntime(FaultScope):
         """Run ``main(self)`` with the stream and the watchdog beside it."""
         result: list[T] = []
         pump: asyncio.Task[None] | None = None
+        previous_clock = getattr(self.autopilot, "clock", None)
+        if self.frames is not None:
+            self.autopilot.clock = self.frames  # type: ignore[attr-defined]
 
         async def body() -> None:
             try:
                 result.append(await main(self))
             finally:
+                if self.frames is not None:
+                    self.frames.leave()
+                    self.autopilot.clock = previous_clock  # type: ignore[attr-defined]
                 self._stopping = True
                 stream.cancel()
                 dog.cancel()

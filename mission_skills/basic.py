@@ -6,7 +6,6 @@ and angles are measured from telemetry, durations on the autopilot's clock.
 
 from __future__ import annotations
 
-import asyncio
 import math
 
 import numpy as np
@@ -16,7 +15,7 @@ from i2s_flight.types import BodyVelocityCommand
 from mission_skills import schema
 from mission_skills.skill import SKILLS, SkillContext, SkillResult
 
-TICK_S = 0.05  # skills refresh their command at 20 Hz (wall); the stream sends at its own rate
+TICK_S = 0.05  # skills refresh their command at 20 Hz (wall; every frame on a frame clock)
 ALT_HOLD_GAIN = 1.0  # vz = gain * altitude error: pure velocity control drifts in altitude
 
 
@@ -57,7 +56,7 @@ async def _fly_to(
         v_body = _yaw_rotation(t.yaw_rad).T @ v_ned
         yaw_rate = -1.0 * wrap_angle(t.yaw_rad - yaw_hold)
         rt.command(BodyVelocityCommand(v_body, yaw_rate, rt.now(), "goto"))
-        await asyncio.sleep(TICK_S)
+        await ctx.rt.tick(TICK_S)
 
 
 ARM_TIMEOUT_S = 10.0
@@ -92,7 +91,7 @@ class Hold:
         while ctx.rt.now() < end:
             ctx.rt.check()
             ctx.rt.hold("skill_hold")
-            await asyncio.sleep(TICK_S)
+            await ctx.rt.tick(TICK_S)
         return SkillResult(True, f"held {self.step.duration_s:.1f} s")
 
 
@@ -144,7 +143,7 @@ class Yaw:
             yaw_rate = float(np.clip(2.0 * err, -rate, rate))
             vz = ALT_HOLD_GAIN * (z0 - float(t.p_ned_m[2]))
             rt.command(BodyVelocityCommand(np.array([0.0, 0.0, vz]), yaw_rate, rt.now(), "yaw"))
-            await asyncio.sleep(TICK_S)
+            await ctx.rt.tick(TICK_S)
 
 
 class Forward:
@@ -182,7 +181,7 @@ class Forward:
             v_body = _yaw_rotation(t.yaw_rad).T @ v_ned
             yaw_rate = -1.0 * wrap_angle(t.yaw_rad - yaw0)
             rt.command(BodyVelocityCommand(v_body, yaw_rate, rt.now(), "forward"))
-            await asyncio.sleep(TICK_S)
+            await ctx.rt.tick(TICK_S)
 
 
 class Land:
@@ -213,7 +212,7 @@ class Rtl:
             t = ctx.autopilot.telemetry()
             if not t.armed and not t.in_air:
                 return SkillResult(True, "home and disarmed")
-            await asyncio.sleep(0.1)
+            await ctx.rt.tick(0.1)
         return SkillResult(False, f"not home after {self.step.timeout_s:.0f} s")
 
 

@@ -80,6 +80,7 @@ class SitlOptions:
     autopilot: str = "px4"
     lockstep: bool = True
     speed: float = 1.0
+    deterministic: bool = False  # deterministic lockstep (sitl --deterministic)
     width: int = 256
     height: int = 256
     rate_hz: float = 30.0
@@ -141,6 +142,8 @@ class EmbeddedSitl(EmbeddedProcess):
             cmd += ["--mavlink-key-file", str(o.mavlink_key_file.resolve())]
         if o.mavlink_key_env is not None:
             cmd += ["--mavlink-key-env", o.mavlink_key_env]
+        if o.deterministic:
+            return [*cmd, "--deterministic"]
         return cmd + (["--lockstep"] if o.lockstep else ["--speed", str(o.speed)])
 
     def outcome(self) -> dict[str, Any] | None:

@@ -55,6 +55,7 @@ class FlyOptions:
     live: bool = True
     plots: bool = True
     task: str | None = None  # arm missions: the simulated task instead of robot.task
+    deterministic: bool = False  # the flight on the embedded SITL's frames (frame clock)
 
 
 class Progress:
@@ -131,6 +132,7 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
     try:
         _check_names(mission, opts)
         signing = _check_signing(mission, opts)
+        _check_deterministic(mission, opts, connection)
     except (KeyError, ValueError) as e:
         return invalid(console, e)
 
@@ -158,11 +160,13 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
                     mavlink_key_env=mission.vehicle.signing.key_env
                     if mission.vehicle.signing
                     else None,
+                    deterministic=opts.deterministic,
                 ),
                 record_path=run.path / "judge.json",
             )
             console.print(
-                f"starting the embedded SITL (door world, seed {opts.seed}, {opts.sitl_autopilot}, lockstep)"
+                f"starting the embedded SITL (door world, seed {opts.seed}, {opts.sitl_autopilot}, "
+                f"{'deterministic lockstep' if opts.deterministic else 'lockstep'})"
             )
             sitl.start()
             connection = sitl.url
@@ -221,6 +225,28 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
             f"camera.backend: unknown {mission.camera.backend!r}; known: {', '.join(CAMERAS.names())}"
         )
     check_servo_names(mission, opts)
+
+
+def _check_deterministic(mission: Mission, opts: FlyOptions, connection: str) -> None:
+    """--deterministic needs the embedded SITL (its frames are the clock) and a backend
+    whose waits can run on them."""
+    if not opts.deterministic:
+        return
+    if connection != SITL_CONNECTION:
+        raise ValueError(
+            f"--deterministic: needs the embedded SITL (vehicle.connection: sitl, no --connect), "
+            f"got connection {connection!r}"
+        )
+    ap = opts.autopilot or mission.vehicle.autopilot
+    if ap != "mavlink":
+        raise ValueError(
+            f"--deterministic: needs autopilot: mavlink (its waits run on the frame clock), got {ap!r}"
+        )
+    if mission.camera.backend != "zenoh_stream":
+        raise ValueError(
+            f"--deterministic: needs camera.backend: zenoh_stream (the SITL's frames), "
+            f"got {mission.camera.backend!r}"
+        )
 
 
 def _check_signing(mission: Mission, opts: FlyOptions) -> Any:
@@ -341,6 +367,15 @@ async def _fly_async(
             if env.lockstep
             else RuntimeConfig()
         )
+        if opts.deterministic:
+            # Imagining takes no sim time there: the simulator (and its camera) waits for
+            # it, so the wall backstops must outlast the longest subgoal allowed.
+            backstop_s = max(60.0, foresight_timeout_s(mission) + 30.0)
+            runtime_cfg = RuntimeConfig(
+                frame_clock=True,
+                camera_stale_backstop_s=backstop_s,
+                frame_settle_s=backstop_s,
+            )
         T_body_cam = mount_of(mission.camera).T_body_cam
         rt = FlightRuntime(
             ap, camera, mission.limits, flightlog, runtime_cfg, T_body_cam=T_body_cam
@@ -387,6 +422,7 @@ async def _fly_async(
             "report": report.to_json(),
             "faults": [str(f) for f in rt.faults],
             "setpoints_sent": rt.stream.sent,
+            **_frame_clock_report(rt),
         }, (EXIT_OK if report.ok else EXIT_FAILED)
     except LinkLost as e:
         flightlog.fault(f"link lost: {e}")
@@ -406,6 +442,19 @@ async def _fly_async(
         if session is not None:
             session.close()
         flightlog.close()
+
+
+def _frame_clock_report(rt: Any) -> dict[str, Any]:
+    """How well a deterministic flight kept to its frames (all zero: reproducible)."""
+    if rt.frames is None:
+        return {}
+    return {
+        "frame_clock": {
+            "frames": rt.frames.ticks,
+            "unsettled": rt.frames.unsettled,
+            "telemetry_sync_misses": rt.telemetry_sync_misses,
+        }
+    }
 
 
 class _live:

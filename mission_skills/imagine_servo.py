@@ -69,6 +69,8 @@ class ImagineServo:
         rt.hold("skill_hold")
         observation = Observation(frame, rt.aux_frames())
         task = asyncio.ensure_future(ctx.foresight.imagine(observation, self.step.prompt))
+        if rt.frame_clocked:
+            return await self._imagine_frozen(ctx, task, frame), frame.index
         timeout_s = min(ctx.foresight_timeout_s, max(0.0, deadline_s - rt.now()))
         start_wall, start_t = time.monotonic(), rt.now()
         last = frame.index
@@ -95,6 +97,21 @@ class ImagineServo:
             if not task.done():
                 task.cancel()
                 await asyncio.gather(task, return_exceptions=True)
+
+    async def _imagine_frozen(
+        self, ctx: SkillContext, task: asyncio.Future[Subgoal], frame: Frame
+    ) -> Subgoal:
+        """On a frame clock the simulator waits while the subgoal is imagined (it takes no
+        sim time, so a slow machine flies the same flight); only the wall timeout holds."""
+        assert ctx.foresight is not None
+        timeout_s = ctx.foresight_timeout_s
+        try:
+            return await asyncio.wait_for(task, timeout_s)
+        except TimeoutError:
+            raise ForesightTimeout(
+                f"foresight {ctx.foresight.name!r}: no subgoal within {timeout_s:.1f} s "
+                f"(wall) for frame {frame.index}"
+            ) from None
 
     async def run(self, ctx: SkillContext) -> SkillResult:
         if ctx.foresight is None:

@@ -81,6 +81,12 @@ class RobotRuntime(Protocol):
         ...
 
     # --- frames ---------------------------------------------------------------------------
+    @property
+    def frame_clocked(self) -> bool:
+        """Time moves only on frames (a deterministic lockstep simulator): whatever a skill
+        does between two waits, imagining included, takes no sim time."""
+        ...
+
     async def next_frame(self, after_index: int = -1, timeout_s: float | None = None) -> Frame: ...
 
     @property

@@ -6,6 +6,9 @@ frame, waits for the controller to acknowledge that frame (up to a wall-clock
 timeout, so it never deadlocks). While no controller acknowledges, it falls back
 to real-time pacing so wall-clock clients (ground stations, MAVSDK) still see a
 sensible vehicle.
+Deterministic lockstep (``strict``): every frame waits for its acknowledgement from the
+very first one, with a long wall-clock backstop instead of a fallback to real time, so
+sim time moves only when the controller says so and a seed flies the same flight.
 """
 
 from __future__ import annotations
@@ -43,11 +46,14 @@ class RealtimePacer:
 class LockstepGate:
     """Frame acknowledgements from the controller, fed from a transport thread."""
 
-    def __init__(self, timeout_s: float = 1.0, attach_window_s: float = 2.0) -> None:
+    def __init__(
+        self, timeout_s: float = 1.0, attach_window_s: float = 2.0, strict: bool = False
+    ) -> None:
         if not timeout_s > 0:
             raise ValueError(f"lockstep timeout must be > 0, got {timeout_s}")
         self.timeout_s = timeout_s
         self.attach_window_s = attach_window_s
+        self.strict = strict
         self._cond = threading.Condition()
         self._acked = -1
         self._last_ack_wall = -float("inf")
@@ -62,8 +68,13 @@ class LockstepGate:
 
     @property
     def attached(self) -> bool:
-        """A controller acknowledged recently: lockstep applies."""
-        return time.monotonic() - self._last_ack_wall < self.attach_window_s
+        """A controller acknowledged recently (always, when strict): lockstep applies."""
+        return self.strict or time.monotonic() - self._last_ack_wall < self.attach_window_s
+
+    @property
+    def acked(self) -> int:
+        """The highest frame index acknowledged so far (-1: none yet)."""
+        return self._acked
 
     def wait(
         self, frame_index: int, idle: Callable[[], None] | None = None, idle_period_s: float = 0.05
@@ -72,6 +83,8 @@ class LockstepGate:
 
         ``idle`` runs every ``idle_period_s`` while waiting: the simulator keeps its
         wall-clock duties (HEARTBEAT, answering commands) while sim time stands still.
+        Commands it answers there take effect at the frozen sim time, as they would at
+        the next tick's start: both come before the next physics step.
         """
         deadline = time.monotonic() + self.timeout_s
         while True:

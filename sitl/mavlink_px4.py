@@ -477,6 +477,37 @@ class MavlinkEndpoint:
         for link in self.links:
             self._guard(self._stream, link)
 
+    def sync(self, t_sim_s: float, wall_s: float, state: VehicleState) -> None:
+        """Deterministic lockstep: the vehicle's state at ``t_sim_s`` on the API link,
+        HEARTBEAT first and LOCAL_POSITION_NED (whose stamp the client waits for) last.
+
+        Sent just before each camera frame, while the simulator waits for that frame's
+        acknowledgement: a client that has read up to this stamp knows the vehicle's
+        whole state at the frame, whatever the wall clock did in between."""
+        if self._closed:
+            return
+        self._t_s, self._wall_s, self._state = t_sim_s, wall_s, state
+        api = self.links[0]
+        for build in (
+            self._heartbeat,
+            self._extended_sys_state,
+            self._attitude_quaternion,
+            self._attitude,
+            self._local_position_ned,
+        ):
+            self._guard(self._send, api, build())
+
+    def resend_streams(self) -> None:
+        """Every streamed message once more on every link, at the current (frozen) time:
+        while a deterministic lockstep frame waits, sim-time streams would fall silent,
+        and clients judge freshness on the wall clock."""
+        if self._closed or self._state is None:
+            return
+        for link in self.links:
+            for msg_id, interval in link.intervals_s.items():
+                if math.isfinite(interval):
+                    self._guard(self._send, link, self._builders[msg_id]())
+
     def close(self) -> None:
         if self._closed:
             return

@@ -20,6 +20,7 @@ def run_sitl(
     seed: int,
     lockstep: bool,
     speed: float,
+    deterministic: bool = False,
     autopilot: str,
     instance: int,
     zenoh_endpoint: str | None,
@@ -53,6 +54,7 @@ def run_sitl(
             instance=instance,
             lockstep=lockstep,
             speed=speed,
+            deterministic=deterministic,
             camera=spec,
             zenoh_endpoint=zenoh_endpoint,
             record_path=record,
@@ -69,7 +71,7 @@ def run_sitl(
     p = sim.ports
     console.print(
         f"[bold]i2s-flight SITL[/bold] world={world} seed={seed} autopilot={autopilot} "
-        f"{'lockstep' if lockstep else f'speed x{speed:g}'}\n"
+        f"{('deterministic lockstep' if deterministic else 'lockstep') if lockstep else f'speed x{speed:g}'}\n"
         f"  MAVLink API:  udp {p.host}:{p.api_local} -> {p.api_remote}  (client: udpin://0.0.0.0:{p.api_remote})\n"
         f"  MAVLink GCS:  udp {p.host}:{p.gcs_local} -> {p.gcs_remote}  (QGroundControl / mavproxy.py --master=udpin:0.0.0.0:{p.gcs_remote})\n"
         f"  Zenoh:        {zenoh_endpoint or 'off'}   Ctrl-C stops.\n"

@@ -7,6 +7,14 @@ One tick (``1 / rate_hz`` of sim time):
 4. World: collision check; judge: crossed / collision / out of bounds / timeout.
 5. Camera (at its own rate): render, publish, and in lockstep wait for the ack.
 6. Pacing: real time times ``speed``, or none in lockstep.
+
+Deterministic lockstep (``SimConfig.deterministic``): every frame, from the first, waits
+for its acknowledgement (a long wall-clock backstop, no fall-back to real time), and the
+vehicle's state at the frame goes out on MAVLink just before the frame
+(:meth:`~sitl.mavlink_px4.MavlinkEndpoint.sync`). While it waits, that state and the
+frame itself are sent again every ``RESEND_S`` of wall time, so a client that connects
+late (or is busy imagining) still finds both. Sim time then moves only when the
+controller acknowledges: the same seed flies the same flight on any machine.
 """
 
 from __future__ import annotations
@@ -38,6 +46,9 @@ from sitl.world import World, build_world
 
 log = logging.getLogger(__name__)
 
+#: Deterministic lockstep: how often (wall s) a waiting frame and its state are re-sent.
+RESEND_S = 0.5
+
 
 @dataclass
 class SimConfig:
@@ -56,6 +67,10 @@ class SimConfig:
     record_path: Path | None = None  # judge JSON record
     clock_rate_hz: float = 50.0
     gui: bool = False  # PyBullet GUI window (needs a display)
+    # Deterministic lockstep (implies lockstep): sim time moves only on acknowledgements;
+    # a frame left unacknowledged this long (wall s) is stepped past, with a warning.
+    deterministic: bool = False
+    deterministic_backstop_s: float = 120.0
 
     def __post_init__(self) -> None:
         if self.autopilot not in ("px4", "ardupilot"):
@@ -66,6 +81,18 @@ class SimConfig:
             raise ValueError(f"SimConfig.speed: must be > 0, got {self.speed}")
         if not 0 <= self.instance < 1000:  # MavlinkPorts.for_instance's range
             raise ValueError(f"SimConfig.instance: expected 0..999, got {self.instance}")
+        if self.deterministic:
+            if self.camera is None or not self.zenoh_endpoint:
+                raise ValueError(
+                    "SimConfig.deterministic: needs the camera on Zenoh (its frames are the "
+                    "clock), got camera="
+                    f"{'None' if self.camera is None else 'set'} zenoh_endpoint={self.zenoh_endpoint!r}"
+                )
+            if not self.deterministic_backstop_s > 0:
+                raise ValueError(
+                    f"SimConfig.deterministic_backstop_s: must be > 0, got {self.deterministic_backstop_s}"
+                )
+            self.lockstep = True
 
 
 class Simulator:
@@ -94,7 +121,11 @@ class Simulator:
             self.endpoint = MavlinkEndpoint(self.commander, self.params, self.ports, cfg.autopilot)
             self.judge = Judge(self.world, timeout_s=cfg.episode_timeout_s)
             self.renderer = CameraRenderer(self.world, cfg.camera) if cfg.camera else None
-            self.gate = LockstepGate(cfg.lockstep_timeout_s)
+            self.gate = (
+                LockstepGate(cfg.deterministic_backstop_s, strict=True)
+                if cfg.deterministic
+                else LockstepGate(cfg.lockstep_timeout_s)
+            )
             self.pacer = RealtimePacer(cfg.speed)
             self._zenoh: Any = None
             self._zenoh_parts: list[Any] = []
@@ -195,18 +226,44 @@ class Simulator:
             depth_m=depth,
         )
         if self._zenoh is not None and self._cam_pub is not None and not self.camera_paused:
-            self._cam_pub.publish(frame)
-            self._state_pub.put(json.dumps(_state_json(st)).encode())
+            if self.config.deterministic:
+                self.endpoint.sync(self.t_s, time.monotonic(), st)
+            self._publish_frame(frame, st)
             if self.config.lockstep and self.gate.attached:
-                self.gate.wait(
-                    self.frame_index,
-                    idle=lambda: self.endpoint.service(
-                        self.t_s, time.monotonic(), self.vehicle.state
-                    ),
-                )
+                acked = self.gate.wait(self.frame_index, idle=self._idle_while_waiting(frame))
+                if not acked and self.config.deterministic:
+                    log.warning(
+                        "deterministic lockstep: frame %d not acknowledged within %.0f s of "
+                        "wall time; stepping on (this flight is no longer reproducible)",
+                        self.frame_index,
+                        self.gate.timeout_s,
+                    )
                 self.pacer.rebase(self.t_s)
         self.last_frame = frame
         return frame
+
+    def _publish_frame(self, frame: Frame, st: VehicleState) -> None:
+        assert self._cam_pub is not None
+        self._cam_pub.publish(frame)
+        self._state_pub.put(json.dumps(_state_json(st)).encode())
+
+    def _idle_while_waiting(self, frame: Frame) -> Any:
+        """What runs while a frame waits for its ack: MAVLink's wall-clock duties and, when
+        deterministic, the frame and its state again every RESEND_S (the client may have
+        subscribed after the first copy; it drops an index it has seen)."""
+        last_resend = [time.monotonic()]
+
+        def idle() -> None:
+            now = time.monotonic()
+            st = self.vehicle.state
+            self.endpoint.service(self.t_s, now, st)
+            if self.config.deterministic and now - last_resend[0] >= RESEND_S:
+                last_resend[0] = now
+                self.endpoint.resend_streams()
+                self.endpoint.sync(self.t_s, now, st)
+                self._publish_frame(frame, st)
+
+        return idle
 
     def _publish_judge(self, result: EpisodeResult | None) -> None:
         if result is None:

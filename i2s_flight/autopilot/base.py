@@ -13,15 +13,14 @@ Every wait for the vehicle has a wall-clock timeout and ends in a typed error:
 
 from __future__ import annotations
 
-import asyncio
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from i2s_flight.frame_clock import TickClock, WallClock
 from i2s_flight.registry import Registry
 from i2s_flight.types import BodyVelocityCommand
 
@@ -156,6 +155,9 @@ class VehicleStateError(AutopilotError):
 # --- waiting ----------------------------------------------------------------------------
 
 
+_WALL = WallClock()
+
+
 async def wait_for_state(
     telemetry: Callable[[], Telemetry],
     done: Callable[[Telemetry], bool],
@@ -164,12 +166,18 @@ async def wait_for_state(
     timeout_s: float,
     fail: Callable[[Telemetry], str | None] | None = None,
     poll_s: float = 0.02,
+    clock: TickClock | None = None,
 ) -> Telemetry:
     """Poll ``telemetry()`` until ``done``; raise on timeout, on ``fail`` or on a lost link.
 
-    ``fail(t)`` returns a reason string when the wait can no longer succeed.
+    ``fail(t)`` returns a reason string when the wait can no longer succeed. ``clock``:
+    what the polls and the timeout run on (default the wall); a frame clock polls once per
+    frame, after the telemetry of that frame is in, and counts the timeout in sim time.
     """
-    deadline = time.monotonic() + timeout_s
+    clock = clock or _WALL
+    if clock.frame_driven:
+        await clock.tick(poll_s)  # decide on a frame's state, never mid-frame
+    deadline = clock.now_s() + timeout_s
     while True:
         t = telemetry()
         if done(t):
@@ -179,9 +187,9 @@ async def wait_for_state(
         why = fail(t) if fail is not None else None
         if why:
             raise VehicleStateError(what, why, t)
-        if time.monotonic() >= deadline:
+        if clock.now_s() >= deadline:
             raise StateTimeout(what, timeout_s, t)
-        await asyncio.sleep(poll_s)
+        await clock.tick(poll_s)
 
 
 def check_command(cmd: BodyVelocityCommand) -> None:

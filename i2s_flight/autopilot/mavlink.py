@@ -61,6 +61,7 @@ from i2s_flight.autopilot.base import (
 from i2s_flight.autopilot.mavlink_checks import MessageGate
 from i2s_flight.autopilot.signing import RefusalLog, SignedLink, SigningKey
 from i2s_flight.autopilot.url import ConnectionUrl, parse_url
+from i2s_flight.frame_clock import TickClock, WallClock
 from i2s_flight.types import BodyVelocityCommand
 
 log = logging.getLogger(__name__)
@@ -275,6 +276,9 @@ class MavlinkAutopilot:
         self._param_waiters: dict[str, asyncio.Future[Any]] = {}
         self._t0 = time.monotonic()
         self._closed = False
+        # What waits for a state run on; a runtime on a deterministic lockstep SITL sets
+        # its frame clock here for the flight (i2s_flight.frame_clock).
+        self.clock: TickClock = WallClock()
 
         # Vehicle state, written only on the loop thread.
         self._stamp_s = math.nan
@@ -612,6 +616,7 @@ class MavlinkAutopilot:
             lambda t: t.mode == mode,
             what=f"mode {mode} in the HEARTBEAT",
             timeout_s=min(deadline.left(), MODE_CONFIRM_S),
+            clock=self.clock,
         )
 
     # --- the protocol -----------------------------------------------------------------
@@ -622,7 +627,9 @@ class MavlinkAutopilot:
             return not self._not_ready_reasons()
 
         try:
-            await wait_for_state(self.telemetry, ready, what="ready", timeout_s=timeout_s)
+            await wait_for_state(
+                self.telemetry, ready, what="ready", timeout_s=timeout_s, clock=self.clock
+            )
         except StateTimeout as e:
             raise NotReady(self._not_ready_reasons(), timeout_s, e.last) from None
 
@@ -647,7 +654,11 @@ class MavlinkAutopilot:
             return
         await self._command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
         await wait_for_state(
-            self.telemetry, lambda t: t.armed, what="armed", timeout_s=deadline.left()
+            self.telemetry,
+            lambda t: t.armed,
+            what="armed",
+            timeout_s=deadline.left(),
+            clock=self.clock,
         )
 
     async def disarm(self, timeout_s: float = 5.0) -> None:
@@ -657,7 +668,11 @@ class MavlinkAutopilot:
             return
         await self._command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0)
         await wait_for_state(
-            self.telemetry, lambda t: not t.armed, what="disarmed", timeout_s=deadline.left()
+            self.telemetry,
+            lambda t: not t.armed,
+            what="disarmed",
+            timeout_s=deadline.left(),
+            clock=self.clock,
         )
 
     async def takeoff(self, alt_m: float | None = None, timeout_s: float = 30.0) -> None:
@@ -683,6 +698,7 @@ class MavlinkAutopilot:
             what=f"takeoff to {target_m:.2f} m",
             timeout_s=deadline.left(),
             fail=lambda t: None if t.armed else "disarmed",
+            clock=self.clock,
         )
 
     async def land(self, timeout_s: float = 60.0, wait: bool = True) -> None:
@@ -695,6 +711,7 @@ class MavlinkAutopilot:
                 lambda t: not t.armed and t.landed_state in (LANDED_ON_GROUND, LANDED_UNKNOWN),
                 what="landed and disarmed",
                 timeout_s=deadline.left(),
+                clock=self.clock,
             )
 
     async def hold(self, timeout_s: float = 5.0) -> None:
@@ -706,7 +723,11 @@ class MavlinkAutopilot:
         deadline = _Deadline(timeout_s)
         await self._command(m2.MAV_CMD_NAV_RETURN_TO_LAUNCH)
         await wait_for_state(
-            self.telemetry, lambda t: t.mode == "RTL", what="mode RTL", timeout_s=deadline.left()
+            self.telemetry,
+            lambda t: t.mode == "RTL",
+            what="mode RTL",
+            timeout_s=deadline.left(),
+            clock=self.clock,
         )
 
     async def start_offboard(self, initial: BodyVelocityCommand, timeout_s: float = 5.0) -> None:
@@ -716,19 +737,17 @@ class MavlinkAutopilot:
         check_command(initial)
         deadline = _Deadline(timeout_s)
 
-        async def stream() -> None:
-            while True:
-                self._send_setpoint(initial)
-                await asyncio.sleep(1.0 / PROOF_OF_LIFE_RATE_HZ)
-
-        streamer = asyncio.create_task(stream(), name="mavlink-proof-of-life")
+        streamer = self.clock.repeat(
+            lambda: self._send_setpoint(initial), 1.0 / PROOF_OF_LIFE_RATE_HZ
+        )
         try:
-            await asyncio.sleep(PROOF_OF_LIFE_S)
+            await self.clock.sleep(PROOF_OF_LIFE_S)
             await self._set_mode(dialect.offboard_mode, deadline)
         finally:
             streamer.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await streamer
+            if isinstance(streamer, asyncio.Future):
+                with contextlib.suppress(asyncio.CancelledError):
+                    await streamer
         self._send_setpoint(initial)
 
     async def send_velocity_body(self, cmd: BodyVelocityCommand) -> None:

@@ -184,6 +184,10 @@ class ArmRuntime(FaultScope):
             self.check()
             await asyncio.sleep(poll_s)
 
+    @property
+    def frame_clocked(self) -> bool:
+        return False  # the arm agent's lockstep paces by acks; it has no frame clock
+
     # --- commands -------------------------------------------------------------------------
     @property
     def engaged(self) -> bool:

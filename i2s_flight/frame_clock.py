@@ -1,0 +1,188 @@
+"""The clocks the app's waits run on: the wall, or a deterministic lockstep simulator's frames.
+
+Every wait that needs the vehicle to move on (a skill's refresh tick, a sleep, waiting for
+a state in the autopilot) goes through a clock:
+
+- :class:`WallClock`: ``asyncio.sleep``; what a real vehicle needs.
+- :class:`FrameClock`: time moves only when the runtime's camera pump *advances* it to a
+  frame's stamp. A waiting task *parks*; the pump wakes every parked task, waits until
+  each has parked again (or finished), then sends the setpoint and acknowledges the
+  frame, and only then does the simulator step on. Every decision is therefore taken at
+  a frame, on the state at that frame, however fast or loaded the machine is.
+
+Wall-clock limits remain only as backstops against a dead peer (:class:`ClockStalled`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+log = logging.getLogger(__name__)
+
+
+class ClockStalled(TimeoutError):
+    """A frame clock did not move for its backstop (the simulator or the pump is gone)."""
+
+
+class Repeating(Protocol):
+    def cancel(self) -> object: ...
+
+
+class TickClock(Protocol):
+    """What waits run on. ``frame_driven``: time moves only on frames (deterministic)."""
+
+    frame_driven: bool
+
+    def now_s(self) -> float: ...
+
+    async def tick(self, period_s: float) -> None:
+        """Let the world move on for about ``period_s`` (one frame when frame-driven)."""
+        ...
+
+    async def sleep(self, duration_s: float) -> None: ...
+
+    def repeat(self, callback: Callable[[], None], period_s: float) -> Repeating:
+        """Call ``callback`` every ``period_s`` (every frame when frame-driven) until cancelled."""
+        ...
+
+
+class WallClock:
+    frame_driven = False
+
+    def now_s(self) -> float:
+        return time.monotonic()
+
+    async def tick(self, period_s: float) -> None:
+        await asyncio.sleep(period_s)
+
+    async def sleep(self, duration_s: float) -> None:
+        await asyncio.sleep(duration_s)
+
+    def repeat(self, callback: Callable[[], None], period_s: float) -> Repeating:
+        async def loop() -> None:
+            while True:
+                callback()
+                await asyncio.sleep(period_s)
+
+        return asyncio.ensure_future(loop())
+
+
+class _Callback:
+    def __init__(self, clock: FrameClock, callback: Callable[[], None]) -> None:
+        self._clock, self.callback = clock, callback
+
+    def cancel(self) -> None:
+        if self in self._clock._callbacks:
+            self._clock._callbacks.remove(self)
+
+
+class FrameClock:
+    """Sim time, moved by :meth:`advance` once per frame (see the module docstring).
+
+    ``stall_s``: a parked task that sees no frame for this long (wall) raises
+    :class:`ClockStalled`. ``settle_s``: the longest :meth:`advance` waits for the woken
+    tasks to park again (a subgoal being imagined counts: imagining takes no sim time);
+    past it the frame is acknowledged anyway and counted in :attr:`unsettled`.
+    """
+
+    frame_driven = True
+
+    def __init__(self, stall_s: float = 120.0, settle_s: float = 120.0) -> None:
+        if not (stall_s > 0 and settle_s > 0):
+            raise ValueError(
+                f"FrameClock: stall_s and settle_s must be > 0, got {stall_s}, {settle_s}"
+            )
+        self.stall_s, self.settle_s = stall_s, settle_s
+        self._t_s = math.nan
+        self._generation = 0
+        self._next: asyncio.Future[None] | None = None
+        self._parked: dict[asyncio.Task[object], int] = {}  # task -> generation it parked at
+        self._settled = asyncio.Event()
+        self._callbacks: list[_Callback] = []
+        self.ticks = 0
+        self.unsettled = 0  # frames acknowledged before every task had parked again
+
+    def now_s(self) -> float:
+        return self._t_s
+
+    # --- the waiting side --------------------------------------------------------------
+    async def park(self) -> None:
+        """Wait for the next frame (the caller's part of this frame is done)."""
+        task = asyncio.current_task()
+        if self._next is None or self._next.done():
+            self._next = asyncio.get_running_loop().create_future()
+        nxt = self._next
+        if task is not None:
+            if task not in self._parked:  # a participant that ends must not hold the pump
+                task.add_done_callback(lambda _: self._check_settled())
+            self._parked[task] = self._generation
+        self._check_settled()
+        try:
+            await asyncio.wait_for(asyncio.shield(nxt), self.stall_s)
+        except TimeoutError:
+            raise ClockStalled(
+                f"frame clock: no frame for {self.stall_s:.0f} s of wall time "
+                f"(last at {self._t_s:.3f} s sim); is the simulator running?"
+            ) from None
+
+    async def tick(self, period_s: float) -> None:
+        await self.park()
+
+    async def sleep(self, duration_s: float) -> None:
+        end = self._t_s + duration_s
+        await self.park()
+        while not self._t_s >= end - 1e-9:  # also parks while the time is still unknown
+            await self.park()
+
+    def repeat(self, callback: Callable[[], None], period_s: float) -> Repeating:
+        handle = _Callback(self, callback)
+        self._callbacks.append(handle)
+        return handle
+
+    # --- the pump's side ---------------------------------------------------------------
+    async def advance(self, t_s: float) -> None:
+        """Move time to ``t_s``, wake every parked task, wait until each has parked again
+        or finished, then run the per-frame callbacks."""
+        self._t_s = float(t_s)
+        self._generation += 1
+        self.ticks += 1
+        self._settled.clear()
+        if self._next is not None and not self._next.done():
+            self._next.set_result(None)
+        self._next = None
+        self._check_settled()
+        try:
+            await asyncio.wait_for(self._settled.wait(), self.settle_s)
+        except TimeoutError:
+            self.unsettled += 1
+            log.warning(
+                "frame clock: tasks still busy %.0f s after the frame at %.3f s: %s; "
+                "acknowledging it anyway (this flight is no longer reproducible)",
+                self.settle_s,
+                self._t_s,
+                ", ".join(t.get_name() for t in self._busy()),
+            )
+        for handle in list(self._callbacks):
+            handle.callback()
+
+    def _busy(self) -> list[asyncio.Task[object]]:
+        for task in [t for t in self._parked if t.done()]:
+            del self._parked[task]
+        return [t for t, g in self._parked.items() if g != self._generation]
+
+    def _check_settled(self) -> None:
+        if not self._busy():
+            self._settled.set()
+
+    def leave(self) -> None:
+        """The calling task takes no more part (it is about to end or to stop waiting on
+        this clock): the pump no longer waits for it."""
+        task = asyncio.current_task()
+        if task is not None:
+            self._parked.pop(task, None)
+        self._check_settled()
