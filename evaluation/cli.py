@@ -57,10 +57,19 @@ def eval_door(
     method_option: MethodOption = None,
     reuse: Reuse = None,
     no_plots: NoPlots = False,
+    wall_clock: Annotated[
+        bool,
+        typer.Option(
+            "--wall-clock",
+            help="Fly in plain lockstep with the app on the wall clock (the setting before "
+            "deterministic flights; results then vary with the machine's load).",
+        ),
+    ] = False,
 ) -> None:
     """Fly every method on the same door scenes (each episode in its own process with its
-    own embedded SITL) and write table.md, results.json and plots/ to --out. Rerun the
-    same command to resume: finished episodes are kept."""
+    own embedded SITL, in deterministic lockstep: a rerun flies the same flights) and write
+    table.md, results.json and plots/ to --out. Rerun the same command to resume: finished
+    episodes are kept."""
     from evaluation.door import SHIPPED_DOOR_MISSION, EvalConfig, run_eval
     from evaluation.report import write_results
 
@@ -79,6 +88,7 @@ def eval_door(
         jobs=jobs,
         episode_timeout_s=episode_timeout_s,
         reuse=list(reuse or []),
+        deterministic=not wall_clock,
     )
     try:
         records = run_eval(cfg, progress=typer.echo)

@@ -5,7 +5,9 @@
    foresight and controller) and ``OUT/eval.json`` (what this folder evaluates; a
    rerun with other settings is refused, naming what differs).
 2. Fly every (method, seed) episode not yet recorded, ``--jobs`` at a time, each in
-   its own ``i2s-flight mission`` process with its own embedded SITL in lockstep.
+   its own ``i2s-flight mission`` process with its own embedded SITL in deterministic
+   lockstep (``--deterministic``: the flight runs on the simulator's frames, so a rerun
+   of the same seeds flies the same flights, whatever the machine's load).
 3. Write the table, the JSON of every episode and the plots (:mod:`.report`).
 """
 
@@ -49,6 +51,7 @@ class EvalConfig:
     jobs: int = 1
     episode_timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S
     reuse: list[Path] = field(default_factory=list)  # results folders to take episodes from
+    deterministic: bool = True  # mission --deterministic (False: lockstep, wall-clock app)
 
     def identity(self) -> dict[str, Any]:
         """What must match for a rerun to resume this folder (seeds may grow)."""
@@ -57,6 +60,7 @@ class EvalConfig:
             "mission": str(self.mission.resolve()),
             "mission_text": self.mission.read_text(encoding="utf-8"),
             "size": self.size,
+            "clock": "frames" if self.deterministic else "wall",
             "methods": {m.key: m.spec for m in self.methods},
         }
 
@@ -122,7 +126,7 @@ def _reuse(cfg: EvalConfig) -> int:
     return reuse_finished(
         cfg.reuse,
         cfg.identity(),
-        ("task", "mission_text", "size"),
+        ("task", "mission_text", "size", "clock"),
         pairs,
         lambda p: read_record(p) is not None,
     )
@@ -153,7 +157,7 @@ def run_eval(cfg: EvalConfig, progress: Callable[[str], None] = print) -> list[E
         return Job(
             label=f"{m.key} seed {s}",
             run=lambda _slot: run_episode(
-                missions[m.key], m.key, s, cfg.out, cfg.episode_timeout_s
+                missions[m.key], m.key, s, cfg.out, cfg.episode_timeout_s, cfg.deterministic
             ),
             failed=lambda err: EpisodeRecord(m.key, s, False, "crashed", None, error=err),
         )

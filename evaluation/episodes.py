@@ -156,6 +156,7 @@ def run_mission_process(
     runs: Path,
     timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S,
     env_extra: dict[str, str] | None = None,
+    extra_args: tuple[str, ...] = (),
 ) -> MissionRun:
     """``i2s-flight mission mission_path --seed seed`` in a child process, run folders
     under ``runs`` (its output in ``runs/mission.log``); killed after ``timeout_s``."""
@@ -164,7 +165,7 @@ def run_mission_process(
     env = {**os.environ, **(env_extra or {})}
     env.setdefault("OMP_NUM_THREADS", "1")  # parallel episodes share the cores
     cmd = [sys.executable, "-c", _CLI, "mission", str(mission_path), "--seed", str(seed)]
-    cmd += ["--out", str(runs), "--no-live", "--no-plots"]
+    cmd += ["--out", str(runs), "--no-live", "--no-plots", *extra_args]
     t0 = time.monotonic()
     code: int | None = None
     error = ""
@@ -196,9 +197,17 @@ def run_episode(
     seed: int,
     out: Path,
     timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S,
+    deterministic: bool = False,
 ) -> EpisodeRecord:
-    """Fly ``mission_path`` on ``seed`` with ``i2s-flight mission`` in a child process."""
-    run = run_mission_process(mission_path, seed, out / "runs" / method_key / str(seed), timeout_s)
+    """Fly ``mission_path`` on ``seed`` with ``i2s-flight mission`` in a child process
+    (``--deterministic``: on the simulator's frames, reproducible)."""
+    run = run_mission_process(
+        mission_path,
+        seed,
+        out / "runs" / method_key / str(seed),
+        timeout_s,
+        extra_args=("--deterministic",) if deterministic else (),
+    )
     return _record_from_run(method_key, seed, run.run_dir, run.exit_code, run.error, run.wall_s)
 
 
