@@ -73,6 +73,7 @@ class FaultScope:
         task = asyncio.ensure_future(coro)
         # Whatever way this ends (abort, outer cancel), the skill's exception is retrieved.
         task.add_done_callback(_retrieve)
+        self._adopt(task)
         waiter = asyncio.ensure_future(self._abort.wait())
         try:
             done, _ = await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
@@ -86,6 +87,10 @@ class FaultScope:
             if not task.done():
                 task.cancel()
                 await asyncio.gather(task, return_exceptions=True)
+
+    def _adopt(self, task: asyncio.Task[Any]) -> None:
+        """The calling task now waits for ``task`` (a skill run by :meth:`abortable`); a
+        runtime whose time moves by frames hands the caller's part to it."""
 
     def fault(self, kind: str, detail: str) -> FlightFault:
         f = FlightFault(kind, detail)

@@ -102,6 +102,7 @@ class FrameClock:
         self._generation = 0
         self._next: asyncio.Future[None] | None = None
         self._parked: dict[asyncio.Task[object], int] = {}  # task -> generation it parked at
+        self._parents: dict[asyncio.Task[object], asyncio.Task[object]] = {}  # delegations
         self._settled = asyncio.Event()
         self._callbacks: list[_Callback] = []
         self.ticks = 0
@@ -111,6 +112,32 @@ class FrameClock:
         return self._t_s
 
     # --- the waiting side --------------------------------------------------------------
+    def join(self, task: asyncio.Task[object]) -> None:
+        """Count ``task`` as busy from now until it parks: a mission must be joined before
+        the first frame, or the pump would step past what it does before its first wait."""
+        if task not in self._parked:
+            task.add_done_callback(self._on_done)
+        self._parked[task] = -1
+        self._settled.clear()
+
+    def delegate(self, child: asyncio.Task[object]) -> None:
+        """The calling task now waits for ``child`` (a skill run as its own task): the child
+        takes its part until it ends, then the caller is busy again. Without this the pump
+        would see the caller as busy for ever, or no one at all between two children."""
+        parent = asyncio.current_task()
+        if parent is not None and parent in self._parked:
+            del self._parked[parent]
+            self._parents[child] = parent
+        self.join(child)
+
+    def _on_done(self, task: asyncio.Task[object]) -> None:
+        # One callback, in this order: the parent is busy again before anyone checks.
+        self._parked.pop(task, None)
+        parent = self._parents.pop(task, None)
+        if parent is not None and not parent.done():
+            self.join(parent)
+        self._check_settled()
+
     async def park(self) -> None:
         """Wait for the next frame (the caller's part of this frame is done)."""
         task = asyncio.current_task()
@@ -118,8 +145,8 @@ class FrameClock:
             self._next = asyncio.get_running_loop().create_future()
         nxt = self._next
         if task is not None:
-            if task not in self._parked:  # a participant that ends must not hold the pump
-                task.add_done_callback(lambda _: self._check_settled())
+            if task not in self._parked:
+                self.join(task)
             self._parked[task] = self._generation
         self._check_settled()
         try:
@@ -171,8 +198,7 @@ class FrameClock:
             handle.callback()
 
     def _busy(self) -> list[asyncio.Task[object]]:
-        for task in [t for t in self._parked if t.done()]:
-            del self._parked[task]
+        # A task that ended leaves in its done callback (which may hand back to a parent).
         return [t for t, g in self._parked.items() if g != self._generation]
 
     def _check_settled(self) -> None:
@@ -185,4 +211,5 @@ class FrameClock:
         task = asyncio.current_task()
         if task is not None:
             self._parked.pop(task, None)
+            self._parents.pop(task, None)
         self._check_settled()

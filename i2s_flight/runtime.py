@@ -172,6 +172,10 @@ class FlightRuntime(FaultScope):
         cfg = self.config
         return FrameClock(stall_s=cfg.camera_stale_backstop_s, settle_s=cfg.frame_settle_s)
 
+    def _adopt(self, task: asyncio.Task[Any]) -> None:
+        if self.frames is not None:
+            self.frames.delegate(task)
+
     @property
     def frame_clocked(self) -> bool:
         """The flight runs on the simulator's frames (a deterministic lockstep SITL)."""
@@ -581,7 +585,9 @@ class FlightRuntime(FaultScope):
                 dog = tg.create_task(self._watchdog(), name="watchdog")
                 if self.camera is not None:
                     pump = tg.create_task(self._camera_pump(), name="camera-pump")
-                tg.create_task(body(), name="mission")
+                mission = tg.create_task(body(), name="mission")
+                if self.frames is not None:
+                    self.frames.join(mission)  # before the pump's first frame
         except BaseExceptionGroup as group:
             # Surface the first real error (LinkLost from the watchdog, or the mission's own).
             raise _first_error(group) from None
