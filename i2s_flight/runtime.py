@@ -83,7 +83,7 @@ class RuntimeConfig:
     # how long one frame may wait for the skills (imagining a subgoal included).
     frame_clock: bool = False
     frame_settle_s: float = 120.0
-    telemetry_sync_s: float = 2.0  # wall backstop for a frame's telemetry to arrive
+    telemetry_sync_s: float = 10.0  # wall backstop for a frame's telemetry to arrive (a loaded box)
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.setpoint_rate_hz <= 50.0:
