@@ -155,8 +155,6 @@ class FlightRuntime(FaultScope):
         if self.config.frame_clock:
             self.frames = self._frame_clock_for(autopilot, camera)
         self.telemetry_sync_misses = 0  # frame clock: frames whose telemetry came late
-        self._last_pumped = -1
-        self._last_stamp_s = math.nan
 
     def _frame_clock_for(self, autopilot: Autopilot, camera: Camera | None) -> FrameClock:
         if camera is None or not getattr(camera, "lockstep", False):
@@ -354,20 +352,11 @@ class FlightRuntime(FaultScope):
 
     async def _camera_pump(self) -> None:
         assert self.camera is not None
-        if self.frames is not None:
-            return await self._frame_pump()
+        on_frame = self._pump_on_frames if self.frames is not None else self._pump_plain
         while not self._stopping:  # a flag too: some awaits swallow a cancel on Python < 3.12
             try:
                 async for frame in self.camera.frames(timeout_s=1.0):
-                    async with self._frame_cond:
-                        self._frame = frame
-                        self._frame_cond.notify_all()
-                    if self._consumers == 0:
-                        if getattr(self.camera, "lockstep", False):
-                            delay_s = self._ack_pacer.delay_s(frame.stamp_s, self._wall())
-                            if delay_s > 0.0:
-                                await asyncio.sleep(delay_s)
-                        self.camera.done(frame)
+                    await on_frame(frame)
                     if self._stopping:
                         return
             except CameraTimeout:
@@ -381,36 +370,34 @@ class FlightRuntime(FaultScope):
             self._event("camera ended: no more frames")
             return
 
-    async def _frame_pump(self) -> None:
-        """The frame clock's pump (module docstring): telemetry, wake, settle, setpoint, ack."""
+    async def _set_frame(self, frame: Frame) -> None:
+        async with self._frame_cond:
+            self._frame = frame
+            self._frame_cond.notify_all()
+
+    async def _pump_plain(self, frame: Frame) -> None:
+        await self._set_frame(frame)
+        if self._consumers == 0:
+            assert self.camera is not None
+            if getattr(self.camera, "lockstep", False):
+                delay_s = self._ack_pacer.delay_s(frame.stamp_s, self._wall())
+                if delay_s > 0.0:
+                    await asyncio.sleep(delay_s)
+            self.camera.done(frame)
+
+    async def _pump_on_frames(self, frame: Frame) -> None:
+        """The frame clock's step (module docstring): telemetry, wake, settle, setpoint, ack."""
         assert self.camera is not None and self.frames is not None
-        while not self._stopping:
-            try:
-                async for frame in self.camera.frames(timeout_s=1.0):
-                    if frame.index <= self._last_pumped:
-                        continue  # the simulator sent a waiting frame again
-                    self._last_pumped = frame.index
-                    await self._await_telemetry(frame.stamp_s)
-                    async with self._frame_cond:
-                        self._frame = frame
-                        self._frame_cond.notify_all()
-                    await self.frames.advance(frame.stamp_s)
-                    if self._offboard and not self.link_lost:
-                        dt_s = frame.stamp_s - self._last_stamp_s
-                        period = 1.0 / self.config.setpoint_rate_hz
-                        await self._send_one(dt_s if math.isfinite(dt_s) and dt_s > 0 else period)
-                    self._last_stamp_s = frame.stamp_s
-                    self.camera.done(frame)
-                    if self._stopping:
-                        return
-            except CameraTimeout:
-                continue
-            except CameraError as e:
-                self.fault("camera_error", str(e))
-                await asyncio.sleep(0.2)
-                continue
-            self._event("camera ended: no more frames")
-            return
+        previous = self._frame
+        if previous is not None and frame.index <= previous.index:
+            return  # the simulator sent a waiting frame again
+        await self._await_telemetry(frame.stamp_s)
+        await self._set_frame(frame)
+        await self.frames.advance(frame.stamp_s)
+        if self._offboard and not self.link_lost:
+            dt_s = frame.stamp_s - previous.stamp_s if previous is not None else 0.0
+            await self._send_one(dt_s if dt_s > 0 else 1.0 / self.config.setpoint_rate_hz)
+        self.camera.done(frame)
 
     async def _await_telemetry(self, stamp_s: float) -> None:
         """Until the autopilot's telemetry reaches ``stamp_s`` (the SITL sends the frame's
