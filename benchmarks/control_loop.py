@@ -239,7 +239,7 @@ async def measure(
     with tempfile.TemporaryDirectory() as tmp:
         sitl = EmbeddedSitl(
             SitlOptions(
-                world="door",
+                world="door-easy",
                 seed=1,
                 lockstep=False,
                 speed=1.0,

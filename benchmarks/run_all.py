@@ -99,6 +99,10 @@ BENCHMARKS: dict[str, Bench] = {
         timeout_s=300, quick=("--sim-seconds", "3", "--port", str(ZENOH_PORT)),
         quick_timeout_s=120,
     ),
+    "world_render": _bench(
+        "world_render.py", "door-world render cost, door vs door-easy", "--seeds", "8",
+        timeout_s=300, quick=("--seeds", "2"), quick_timeout_s=120,
+    ),
     "control_loop": _bench(
         "control_loop.py", "setpoint jitter and latency, with foresight loads", "--seconds", "8",
         timeout_s=420,

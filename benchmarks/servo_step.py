@@ -69,7 +69,7 @@ def sitl_scene(size: int) -> tuple[Renderer, Intrinsics, np.ndarray, Callable[[]
     from sitl.world import build_world
 
     client = pb.connect(pb.DIRECT)
-    world = build_world("door", 1, client)
+    world = build_world("door-easy", 1, client)
     assert world.door is not None
     mount = CameraMount()
     spec = CameraSpec(width=size, height=size, mount=mount)

@@ -65,6 +65,13 @@ def eval_door(
             "deterministic flights; results then vary with the machine's load).",
         ),
     ] = False,
+    world: Annotated[
+        str,
+        typer.Option(
+            help="Scene: door (paper difficulty, a start pose drawn per seed) or door-easy "
+            "(the door straight ahead: the earlier table)."
+        ),
+    ] = "door",
 ) -> None:
     """Fly every method on the same door scenes (each episode in its own process with its
     own embedded SITL, in deterministic lockstep: a rerun flies the same flights) and write
@@ -77,6 +84,8 @@ def eval_door(
         seeds, methods, method_option, allow_training_seeds, size, "training rooms"
     )
     base = mission or SHIPPED_DOOR_MISSION
+    if world not in ("door", "door-easy"):
+        raise typer.BadParameter(f"--world: expected door or door-easy, got {world!r}")
     if not base.is_file():
         raise typer.BadParameter(f"--mission: no such file {str(base)!r}")
     cfg = EvalConfig(
@@ -89,6 +98,7 @@ def eval_door(
         episode_timeout_s=episode_timeout_s,
         reuse=list(reuse or []),
         deterministic=not wall_clock,
+        world=world,
     )
     try:
         records = run_eval(cfg, progress=typer.echo)

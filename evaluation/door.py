@@ -52,6 +52,7 @@ class EvalConfig:
     episode_timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S
     reuse: list[Path] = field(default_factory=list)  # results folders to take episodes from
     deterministic: bool = True  # mission --deterministic (False: lockstep, wall-clock app)
+    world: str = "door"  # the embedded SITL's scene: door (paper difficulty) or door-easy
 
     def identity(self) -> dict[str, Any]:
         """What must match for a rerun to resume this folder (seeds may grow)."""
@@ -61,6 +62,7 @@ class EvalConfig:
             "mission_text": self.mission.read_text(encoding="utf-8"),
             "size": self.size,
             "clock": "frames" if self.deterministic else "wall",
+            "world": self.world,
             "methods": {m.key: m.spec for m in self.methods},
         }
 
@@ -126,7 +128,7 @@ def _reuse(cfg: EvalConfig) -> int:
     return reuse_finished(
         cfg.reuse,
         cfg.identity(),
-        ("task", "mission_text", "size", "clock"),
+        ("task", "mission_text", "size", "clock", "world"),
         pairs,
         lambda p: read_record(p) is not None,
     )
@@ -149,7 +151,7 @@ def run_eval(cfg: EvalConfig, progress: Callable[[str], None] = print) -> list[E
         progress(f"reused {reused} finished episode(s) from {', '.join(map(str, cfg.reuse))}")
     total = len(cfg.seeds) * len(cfg.methods)
     progress(
-        f"eval door: {len(cfg.methods)} methods x {len(cfg.seeds)} seeds = {total} episodes, "
+        f"eval door ({cfg.world} world): {len(cfg.methods)} methods x {len(cfg.seeds)} seeds = {total} episodes, "
         f"{total - len(todo)} already done, {len(todo)} to fly with {cfg.jobs} job(s) -> {cfg.out}"
     )
 
@@ -157,7 +159,13 @@ def run_eval(cfg: EvalConfig, progress: Callable[[str], None] = print) -> list[E
         return Job(
             label=f"{m.key} seed {s}",
             run=lambda _slot: run_episode(
-                missions[m.key], m.key, s, cfg.out, cfg.episode_timeout_s, cfg.deterministic
+                missions[m.key],
+                m.key,
+                s,
+                cfg.out,
+                cfg.episode_timeout_s,
+                cfg.deterministic,
+                world=cfg.world,
             ),
             failed=lambda err: EpisodeRecord(m.key, s, False, "crashed", None, error=err),
         )

@@ -198,15 +198,14 @@ def run_episode(
     out: Path,
     timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S,
     deterministic: bool = False,
+    world: str = "door",
 ) -> EpisodeRecord:
-    """Fly ``mission_path`` on ``seed`` with ``i2s-flight mission`` in a child process
-    (``--deterministic``: on the simulator's frames, reproducible)."""
+    """Fly ``mission_path`` on ``seed`` in the embedded SITL's ``world`` with ``i2s-flight
+    mission`` in a child process (``--deterministic``: on the simulator's frames,
+    reproducible)."""
+    args = ("--world", world) + (("--deterministic",) if deterministic else ())
     run = run_mission_process(
-        mission_path,
-        seed,
-        out / "runs" / method_key / str(seed),
-        timeout_s,
-        extra_args=("--deterministic",) if deterministic else (),
+        mission_path, seed, out / "runs" / method_key / str(seed), timeout_s, extra_args=args
     )
     return _record_from_run(method_key, seed, run.run_dir, run.exit_code, run.error, run.wall_s)
 

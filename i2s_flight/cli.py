@@ -36,7 +36,13 @@ def _root(
 
 @app.command()
 def sitl(
-    world: Annotated[str, typer.Option(help="World name: plain or door.")] = "door",
+    world: Annotated[
+        str,
+        typer.Option(
+            help="World name: door (paper difficulty, a drawn start pose), door-easy (the "
+            "door straight ahead) or plain."
+        ),
+    ] = "door",
     seed: Annotated[int, typer.Option(help="Scene seed: same seed, same images.")] = 0,
     lockstep: Annotated[
         bool, typer.Option(help="Run as fast as the controller answers each frame.")
@@ -130,6 +136,13 @@ def mission(
     seed: Annotated[
         int, typer.Option(help="Scene seed of the embedded SITL; seeds the controller too.")
     ] = 0,
+    world: Annotated[
+        str,
+        typer.Option(
+            help="World of the embedded SITL: door (paper difficulty: a start pose drawn "
+            "from the seed) or door-easy (the door straight ahead)."
+        ),
+    ] = "door",
     foresight: Annotated[
         str | None,
         typer.Option(help="Override the mission's foresight backend (oracle, final-image, ...)."),
@@ -168,6 +181,7 @@ def mission(
                 path=path,
                 connect=connect,
                 seed=seed,
+                world=world,
                 foresight=foresight,
                 autopilot=autopilot,
                 controller=controller,
@@ -200,6 +214,9 @@ def dataset_door(
         str, typer.Option(help="train (seeds < 1000000) or eval (seeds >= 1000000).")
     ] = "train",
     jobs: Annotated[int, typer.Option(help="Worker processes.")] = 1,
+    world: Annotated[
+        str, typer.Option(help="door (paper difficulty, the default) or door-easy.")
+    ] = "door",
 ) -> None:
     """Render door-crossing sequences (docs/datasets.md); rerun to resume."""
     from i2s_flight.datasets import DatasetError
@@ -207,7 +224,7 @@ def dataset_door(
 
     try:
         config = DoorDatasetConfig(
-            episodes=episodes, frames=frames, size=size, seed=seed, split=split
+            episodes=episodes, frames=frames, size=size, seed=seed, split=split, world=world
         )
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None

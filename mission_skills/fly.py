@@ -40,6 +40,8 @@ SITL_CONNECTION = "sitl"
 # Wall time. The sim-clock judgement (RuntimeConfig.camera_stale_clock="sim") failed CI
 # flights (MAVSDK's attitude stamps, a fault right at a skill's start), so it is opt-in.
 LOCKSTEP_CAMERA_STALE_S = 1.0
+# The embedded SITL's scenes a door mission flies in (sitl/world.py, sitl/door_world.py).
+SITL_WORLDS = ("door", "door-easy")
 
 
 @dataclass
@@ -47,6 +49,7 @@ class FlyOptions:
     path: Path
     connect: str | None = None
     seed: int = 0
+    world: str = "door"  # the embedded SITL's scene (SITL_WORLDS)
     foresight: str | None = None
     autopilot: str | None = None  # backend: mavlink or mavsdk
     controller: str | None = None
@@ -149,7 +152,7 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
             cam = mission.camera
             sitl = EmbeddedSitl(
                 SitlOptions(
-                    world="door",
+                    world=opts.world,
                     seed=opts.seed,
                     autopilot=opts.sitl_autopilot,
                     width=cam.width,
@@ -165,7 +168,7 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
                 record_path=run.path / "judge.json",
             )
             console.print(
-                f"starting the embedded SITL (door world, seed {opts.seed}, {opts.sitl_autopilot}, "
+                f"starting the embedded SITL ({opts.world} world, seed {opts.seed}, {opts.sitl_autopilot}, "
                 f"{'deterministic lockstep' if opts.deterministic else 'lockstep'})"
             )
             sitl.start()
@@ -182,6 +185,7 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
         "file": str(opts.path),
         "connection": connection,
         "seed": opts.seed,
+        "world": opts.world if connection == SITL_CONNECTION or sitl is not None else None,
         "run_dir": str(run.path),
         "foresight": opts.foresight or (mission.foresight.backend if mission.foresight else None),
         **report,
@@ -215,6 +219,8 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
     from i2s_flight.autopilot.base import AUTOPILOTS
     from i2s_flight.camera.base import CAMERAS
 
+    if opts.world not in SITL_WORLDS:
+        raise KeyError(f"--world: unknown {opts.world!r}; known: {', '.join(SITL_WORLDS)}")
     ap = opts.autopilot or mission.vehicle.autopilot
     if ap not in AUTOPILOTS:
         raise KeyError(

@@ -9,7 +9,12 @@ Scenes
 ``plain``
     A large textured ground plane, nothing else.
 ``door``
-    A room whose north wall (2-4 m ahead of the spawn) holds a door opening 0.8-1.2 m wide
+    The paper-difficulty door (:mod:`sitl.door_world`): a random start heading and
+    lateral offset, varied doors (single/double, leaves, handles, glazing, thresholds),
+    sometimes a window beside it.
+``door-easy``
+    The earlier layout: the spawn faces north, and the room's north wall (2-4 m ahead)
+    holds a door opening 0.8-1.2 m wide
     and 2.0-2.3 m high, its centre up to 0.4 m to either side, with a wooden frame and,
     for most seeds, an open door leaf; a second room beyond it; procedural wall, floor
     and ceiling textures; a few pieces of furniture clear of the straight path through
@@ -22,9 +27,10 @@ images, bit for bit. :func:`build_world` resets the client first, and
 
 from __future__ import annotations
 
+import importlib
 import math
 import threading
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -435,8 +441,25 @@ def _random_light(rng: np.random.Generator) -> Lighting:
 WORLDS: Registry[World] = Registry("world")
 
 
+# Modules that register further scenes in WORLDS, imported on first use (they import
+# this module's builders, so this module cannot import them at its top).
+_SCENE_MODULES = ("sitl.door_world",)
+
+
+def _load_scenes() -> None:
+    for module in _SCENE_MODULES:
+        importlib.import_module(module)
+
+
+def world_names() -> list[str]:
+    """The names :func:`build_world` knows."""
+    _load_scenes()
+    return list(WORLDS.names())
+
+
 def build_world(name: str, seed: int, client_id: int) -> World:
     """Reset ``client_id`` and build the named scene on it; KeyError names the known ones."""
+    _load_scenes()
     if int(seed) < 0:
         raise ValueError(f"build_world: seed must be >= 0, got {seed}")
     return WORLDS.create(name, seed=int(seed), client_id=int(client_id))
@@ -504,12 +527,13 @@ def _place_furniture(
     x_range: tuple[float, float],
     count: int,
     y_range: tuple[float, float],
-    wall_x: float,
-    offset: float,
+    clear: Callable[[np.ndarray, np.ndarray], bool],
     occupied: list[_Aabb],
     n_textures: int,
 ) -> list[dict[str, Any]]:
-    """Rejection-sample up to ``count`` pieces in the x/y ranges; appends to ``occupied``."""
+    """Rejection-sample up to ``count`` pieces in the x/y ranges, each one for which
+    ``clear(lo, hi)`` holds (the NED box keeps clear of the scene's path); appends to
+    ``occupied``."""
     placed: list[dict[str, Any]] = []
     for _ in range(count):
         kind = str(rng.choice(_FURNITURE_KINDS))
@@ -533,9 +557,7 @@ def _place_furniture(
                 np.array([cx - half[0], cy - half[1], 0.0]),
                 np.array([cx + half[0], cy + half[1], 0.0]),
             )
-            if _path_clear(box.lo, box.hi, wall_x, offset) and not any(
-                box.overlaps(o, 0.15) for o in occupied
-            ):
+            if clear(box.lo, box.hi) and not any(box.overlaps(o, 0.15) for o in occupied):
                 occupied.append(box)
                 placed.append(
                     {
@@ -583,9 +605,11 @@ def _add_furniture(
         b.box(label, (lo[0], lo[1], 0.0), (hi[0], hi[1], -height), tex, 1.0)
 
 
-@WORLDS.register("door")
-def build_door(seed: int, client_id: int) -> World:
-    """Two rooms joined by a door in the wall 2-4 m north of the spawn.
+@WORLDS.register("door-easy")
+def build_door_easy(seed: int, client_id: int) -> World:
+    """Two rooms joined by a door in the wall 2-4 m north of the spawn, which faces it
+    (the layout before the paper-difficulty ``door`` world; kept for regression tests
+    and the comparison table).
 
     Steps: 1. draw the geometry; 2. textures; 3. lay out the door leaf and furniture;
     4. create the bodies (front to back); 5. the collision probe and the light.
@@ -655,7 +679,13 @@ def build_door(seed: int, client_id: int) -> World:
     }
     furniture = {
         room: _place_furniture(
-            rng, xr, n, (west_y, east_y), wall_x, offset, occupied, len(furn_tex)
+            rng,
+            xr,
+            n,
+            (west_y, east_y),
+            lambda lo, hi: _path_clear(lo, hi, wall_x, offset),
+            occupied,
+            len(furn_tex),
         )
         for room, (xr, n) in rooms.items()
     }
@@ -706,7 +736,7 @@ def build_door(seed: int, client_id: int) -> World:
         center_ned_m=np.array([wall_x, offset, -h / 2.0]), width_m=w, height_m=h, wall_thickness_m=t
     )
     return World(
-        name="door",
+        name="door-easy",
         seed=seed,
         client_id=client_id,
         door=door,

@@ -95,7 +95,7 @@ class Rig:
         cls, *, seed: int, size: int, fps: float, out: Path, gcslog: JsonlWriter
     ) -> Rig:
         sitl = SoakSitl(
-            SitlOptions(world="door", seed=seed, width=size, height=size, rate_hz=fps),
+            SitlOptions(world="door-easy", seed=seed, width=size, height=size, rate_hz=fps),
             record_path=out / "judge.json",
         )
         sitl.start()

@@ -4,14 +4,17 @@ frames, prompt "cross the door"), rendered in the SITL shim's ``door`` world.
 One episode, from its seed (``seed_start + index``; seeds >= ``EVAL_SEED_START`` are
 held out for evaluation):
 
-1. World: ``build_world("door", seed, client)``: room and door sizes, wall, floor and
-   ceiling textures, furniture and the light all come from the seed.
-2. Start pose, from ``np.random.default_rng([seed, START_STREAM])``: the camera
-   ``distance_m`` before the wall plane, ``height_m`` above the floor, at most
-   ``lateral_frac * distance`` to either side of the door centre, looking at the door
-   centre give or take ``yaw_offset_deg`` (so the door is in view: the half field of
-   view is 30 deg), with no roll and the mount's pitch. Drawn again (up to 100 times)
-   while the vehicle would leave the room or touch something anywhere along the path.
+1. World: ``build_world(config.world, seed, client)`` (default ``door``): room and door
+   sizes, wall, floor and ceiling textures, furniture, the light and, in ``door``, the
+   vehicle's start pose all come from the seed.
+2. Start pose, from ``np.random.default_rng([seed, START_STREAM])``: in a world that
+   draws its own start (``door``: ``World.meta["start"]``), the mission's camera at the
+   spawn, with the spawn's heading, ``height_m`` above the floor, so that a training
+   sequence starts where a flight on the same seed would; in ``door-easy``, the camera
+   ``distance_m`` before the wall plane, at most ``lateral_frac * distance`` to either
+   side of the door centre, looking at the door centre give or take ``yaw_offset_deg``.
+   No roll, the mount's pitch. Drawn again (up to 100 times) while the vehicle would
+   leave the room or touch something anywhere along the path.
 3. Path: the oracle's :func:`~i2s_flight.foresight.oracle.expert_path` to ``standoff_m``
    in front of the door, then straight along the door normal THROUGH the opening to
    ``past_wall_m`` beyond the wall's far face.
@@ -62,7 +65,7 @@ log = logging.getLogger(__name__)
 
 GENERATOR = "i2s_flight.datasets.door"
 # Bump when a change here alters the images or poses of a seed: resuming then refuses.
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # 2: the paper-difficulty ``door`` world and its drawn start
 DOOR_PROMPT = "cross the door"
 MAIN_VIEW = "front"
 START_STREAM = 0xD00E  # rng stream of the start pose, apart from the world's streams
@@ -84,6 +87,7 @@ class DoorDatasetConfig:
     seed: int | None = None
     split: str = "train"
     prompt: str = DOOR_PROMPT
+    world: str = "door"
     vfov_deg: float = 60.0
     camera_pitch_up_deg: float = 0.0
     standoff_m: float = 1.0
@@ -95,6 +99,8 @@ class DoorDatasetConfig:
     camera_offset_frd_m: tuple[float, float, float] = field(default=(0.1, 0.0, 0.0))
 
     def __post_init__(self) -> None:
+        if self.world not in ("door", "door-easy"):
+            raise ValueError(f"DoorDatasetConfig.world: 'door' or 'door-easy', got {self.world!r}")
         if self.split not in ("train", "eval"):
             raise ValueError(f"DoorDatasetConfig.split: 'train' or 'eval', got {self.split!r}")
         if self.episodes < 1:
@@ -141,9 +147,7 @@ class DoorDatasetConfig:
             args.pop(key)  # these live in the manifest's own fields
         from sitl.textures import TEXTURE_VERSION
 
-        args.update(
-            world="door", generator_version=GENERATOR_VERSION, texture_version=TEXTURE_VERSION
-        )
+        args.update(generator_version=GENERATOR_VERSION, texture_version=TEXTURE_VERSION)
         return Manifest(
             kind="door",
             prompts=(self.prompt,),
@@ -214,6 +218,15 @@ def _start_pose(
     rng: np.random.Generator, world: Any, door: DoorGeometry, config: DoorDatasetConfig
 ) -> np.ndarray:
     """One draw of step 2 (not yet checked for collisions)."""
+    pitch = math.radians(config.camera_pitch_up_deg)
+    if "start" in world.meta:  # the world drew the start: the spawn, at a flying height
+        height = float(rng.uniform(*config.height_m))
+        yaw = float(world.spawn_yaw_rad)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        R_ned_body = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])  # level FRD
+        p_body = np.asarray(world.spawn_p_ned_m, dtype=np.float64) + np.array([0, 0, -height])
+        p_cam = p_body + R_ned_body @ np.asarray(config.camera_offset_frd_m, dtype=np.float64)
+        return make_transform(camera_rotation(yaw, pitch), p_cam)
     n, lat, c = door.normal_ned, door.lateral_ned, door.center_ned_m
     lo, hi = world.bounds_min_ned_m, world.bounds_max_ned_m
     # The room is axis-aligned and the door faces north in the shim, so the near room's
@@ -230,8 +243,7 @@ def _start_pose(
     to_door = c - p
     bearing = math.atan2(to_door[1], to_door[0])
     yaw = bearing + math.radians(float(rng.uniform(-1.0, 1.0)) * config.yaw_offset_deg)
-    R = camera_rotation(yaw, math.radians(config.camera_pitch_up_deg))
-    return make_transform(R, p)
+    return make_transform(camera_rotation(yaw, pitch), p)
 
 
 def _path_clear(world: Any, path: DoorPath, T_cam_body: np.ndarray) -> bool:
@@ -279,7 +291,7 @@ def render_door_episode(seed: int, config: DoorDatasetConfig, client_id: int) ->
     from sitl.world import build_world
 
     # 1. World.
-    world = build_world("door", seed, client_id)
+    world = build_world(config.world, seed, client_id)
     try:
         if world.door is None:
             raise RuntimeError(f"door world seed {seed} has no door")

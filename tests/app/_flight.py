@@ -55,7 +55,7 @@ def running_sim(
     instance: int,
     *,
     zenoh_port: int | None = None,
-    world: str = "door",
+    world: str = "door-easy",
     speed: float = 3.0,
     size: int = 64,
     camera_rate_hz: float = 15.0,

@@ -37,7 +37,7 @@ def running_sim(
     assert 130 <= instance <= 149, instance
     sim = Simulator(
         SimConfig(
-            world="door",
+            world="door-easy",
             seed=seed,
             instance=instance,
             zenoh_endpoint=endpoint(port),

@@ -215,7 +215,7 @@ def door_scene(seed: int = 0, size: int = 128, standoff_m: float = 1.2) -> DoorS
     from sitl.world import build_world
 
     client = pb.connect(pb.DIRECT)
-    world = build_world("door", seed, client)
+    world = build_world("door-easy", seed, client)
     door = world.door
     assert door is not None
     mount = CameraMount()

@@ -144,7 +144,7 @@ def door_views():
 
     client = pb.connect(pb.DIRECT)
     try:
-        world = build_world("door", 1, client)
+        world = build_world("door-easy", 1, client)
         assert world.door is not None
         mount = CameraMount()
         spec = CameraSpec(width=128, height=128, mount=mount)

@@ -42,7 +42,7 @@ LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 @pytest.fixture(scope="module")
 def door() -> Iterator[World]:
     cid = pb.connect(pb.DIRECT)
-    world = build_world("door", 3, cid)
+    world = build_world("door-easy", 3, cid)
     yield world
     pb.disconnect(physicsClientId=cid)
 

@@ -85,7 +85,7 @@ def rendered() -> Frame:
 
     cid = pb.connect(pb.DIRECT)
     try:
-        world = build_world("door", 3, cid)
+        world = build_world("door-easy", 3, cid)
         cam = CameraRenderer(world, CameraSpec(name="front", width=64, height=48, rate_hz=10.0))
         T = make_transform(camera_rotation(0.0, 0.0), np.array([0.0, 0.0, -1.2]))
         return cam.render_frame(T, stamp_s=12.5, index=7)

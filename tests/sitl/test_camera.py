@@ -30,7 +30,7 @@ def _client():
 @pytest.fixture(scope="module")
 def door():
     cid = _client()
-    w = build_world("door", 3, cid)
+    w = build_world("door-easy", 3, cid)
     yield w
     pb.disconnect(physicsClientId=cid)
 
@@ -65,7 +65,7 @@ def test_same_seed_and_pose_give_identical_bytes_across_clients():
     images = []
     for _ in range(2):
         cid = _client()
-        w = build_world("door", 5, cid)
+        w = build_world("door-easy", 5, cid)
         rgb, depth = CameraRenderer(w, spec).render(_start_pose(spec))
         images.append((rgb.tobytes(), depth.tobytes()))
         pb.disconnect(physicsClientId=cid)
@@ -75,7 +75,7 @@ def test_same_seed_and_pose_give_identical_bytes_across_clients():
 def test_different_seeds_give_different_images(door):
     spec = CameraSpec(width=128, height=128)
     cid = _client()
-    other = build_world("door", 6, cid)
+    other = build_world("door-easy", 6, cid)
     a = CameraRenderer(door, spec).render(_start_pose(spec))[0]
     b = CameraRenderer(other, spec).render(_start_pose(spec))[0]
     pb.disconnect(physicsClientId=cid)

@@ -17,7 +17,7 @@ LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 @pytest.fixture(scope="module")
 def door():
     cid = pb.connect(pb.DIRECT)
-    yield build_world("door", 2, cid)
+    yield build_world("door-easy", 2, cid)
     pb.disconnect(physicsClientId=cid)
 
 

@@ -69,7 +69,7 @@ def _fly_velocity(sim: Simulator, v_ned: np.ndarray, duration_s: float, stop=lam
 
 
 def test_scripted_flight_through_the_middle_of_the_door_is_crossed() -> None:
-    sim = _sim(world="door", seed=3, instance=180)
+    sim = _sim(world="door-easy", seed=3, instance=180)
     try:
         door = sim.world.door
         assert door is not None
@@ -87,7 +87,7 @@ def test_scripted_flight_through_the_middle_of_the_door_is_crossed() -> None:
 
 
 def test_scripted_flight_into_the_wall_is_a_collision_and_crashes() -> None:
-    sim = _sim(world="door", seed=3, instance=181)
+    sim = _sim(world="door-easy", seed=3, instance=181)
     try:
         door = sim.world.door
         assert door is not None
@@ -114,7 +114,7 @@ def _camera_elevation_deg(sim: Simulator) -> float:
 
 
 def test_the_image_tilts_while_accelerating() -> None:
-    sim = _sim(world="door", seed=1, instance=182, camera=CameraSpec(width=64, height=64))
+    sim = _sim(world="door-easy", seed=1, instance=182, camera=CameraSpec(width=64, height=64))
     try:
         _takeoff(sim, alt_m=1.2)
         level = _camera_elevation_deg(sim)

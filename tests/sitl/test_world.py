@@ -24,19 +24,19 @@ def client():
 @pytest.fixture(scope="module")
 def door_world():
     cid = pb.connect(pb.DIRECT)  # its own client: other tests rebuild theirs
-    yield build_world("door", 4, cid)  # seed 4 has an open door leaf
+    yield build_world("door-easy", 4, cid)  # seed 4 has an open door leaf
     pb.disconnect(physicsClientId=cid)
 
 
 def test_registry_knows_both_worlds_and_names_them_on_error(client):
-    assert {"plain", "door"} <= set(WORLDS.names())
+    assert {"plain", "door-easy"} <= set(WORLDS.names())
     with pytest.raises(KeyError, match="door.*plain|plain.*door"):
         build_world("castle", 0, client)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_door_geometry_stays_within_the_spec(client, seed):
-    w = build_world("door", seed, client)
+    w = build_world("door-easy", seed, client)
     d = w.door
     assert d is not None
     assert 2.0 <= d.center_ned_m[0] <= 4.0
@@ -55,7 +55,7 @@ def test_door_geometry_stays_within_the_spec(client, seed):
 
 
 def test_seeds_vary_the_scene(client):
-    a, b = build_world("door", 0, client), build_world("door", 1, client)
+    a, b = build_world("door-easy", 0, client), build_world("door-easy", 1, client)
     assert a.door is not None and b.door is not None
     assert a.door.center_ned_m[0] != b.door.center_ned_m[0]
     assert not np.allclose(a.light.direction_ned, b.light.direction_ned)
@@ -64,7 +64,7 @@ def test_seeds_vary_the_scene(client):
 @pytest.mark.parametrize("seed", [0, 4])
 def test_straight_path_through_the_door_is_free(client, seed):
     """Spawn -> door centre -> 1.5 m beyond, at 1 m height: nothing in the way."""
-    w = build_world("door", seed, client)
+    w = build_world("door-easy", seed, client)
     assert w.door is not None
     c = w.door.center_ned_m
     start, door, beyond = (
@@ -144,7 +144,7 @@ def test_plain_world_is_a_ground_plane(client):
 def test_worlds_rebuild_and_remove_cleanly(client):
     counts = set()
     for _ in range(3):
-        w = build_world("door", 7, client)
+        w = build_world("door-easy", 7, client)
         counts.add(pb.getNumBodies(physicsClientId=client))
     assert len(counts) == 1  # no leftovers accumulate
     w.remove()
@@ -155,4 +155,4 @@ def test_world_json_is_serialisable(door_world):
     import json
 
     d = json.loads(json.dumps(door_world.to_json()))
-    assert d["name"] == "door" and d["door"]["width_m"] == door_world.door.width_m  # type: ignore[union-attr]
+    assert d["name"] == "door-easy" and d["door"]["width_m"] == door_world.door.width_m  # type: ignore[union-attr]
