@@ -8,7 +8,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on this kind of machine's disk; an open range would pull a
 # multi-GB CUDA build, so torch is pinned and installed first.
 TORCH   ?= torch==2.13.0
-EXTRAS  ?= sim,ml,plots,dev,fuzz
+EXTRAS  ?= sim,ml,plots,dev,fuzz,ray
 SEED    ?= 7
 PYTEST_ARGS ?=
 SOAK_MINUTES ?= 10

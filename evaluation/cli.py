@@ -72,6 +72,20 @@ def eval_door(
             "(the door straight ahead: the earlier table)."
         ),
     ] = "door",
+    executor: Annotated[
+        str,
+        typer.Option(
+            help="Where episodes run: local (--jobs processes here) or ray (Ray tasks; the "
+            "ray extra)."
+        ),
+    ] = "local",
+    address: Annotated[
+        str | None,
+        typer.Option(
+            help="--executor ray: the cluster to join (auto, ray://HEAD:10001); default: a "
+            "local Ray instance of --jobs CPUs."
+        ),
+    ] = None,
 ) -> None:
     """Fly every method on the same door scenes (each episode in its own process with its
     own embedded SITL, in deterministic lockstep: a rerun flies the same flights) and write
@@ -99,10 +113,12 @@ def eval_door(
         reuse=list(reuse or []),
         deterministic=not wall_clock,
         world=world,
+        executor=executor,
+        address=address,
     )
     try:
         records = run_eval(cfg, progress=typer.echo)
-    except ValueError as e:
+    except (ValueError, RuntimeError) as e:
         typer.secho(str(e), fg="red", err=True)
         raise typer.Exit(2) from None
     specs = {m.key: m.spec for m in method_list}

@@ -53,6 +53,11 @@ class EvalConfig:
     reuse: list[Path] = field(default_factory=list)  # results folders to take episodes from
     deterministic: bool = True  # mission --deterministic (False: lockstep, wall-clock app)
     world: str = "door"  # the embedded SITL's scene: door (paper difficulty) or door-easy
+    # Where episodes run: "local" (--jobs processes here) or "ray" (Ray tasks; ``address``
+    # None starts a local Ray instance of --jobs CPUs, else joins that cluster). Not part
+    # of the folder's identity: deterministic episodes fly the same wherever they run.
+    executor: str = "local"
+    address: str | None = None
 
     def identity(self) -> dict[str, Any]:
         """What must match for a rerun to resume this folder (seeds may grow)."""
@@ -138,6 +143,10 @@ def run_eval(cfg: EvalConfig, progress: Callable[[str], None] = print) -> list[E
     """Fly what is missing and return every record of (methods x seeds), in order."""
     if cfg.jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {cfg.jobs}")
+    if cfg.executor not in ("local", "ray"):
+        raise ValueError(f"--executor: expected local or ray, got {cfg.executor!r}")
+    if cfg.address is not None and cfg.executor != "ray":
+        raise ValueError("--address: only with --executor ray (the Ray cluster to join)")
     check_folder(cfg.out, cfg.identity())
     missions = write_missions(cfg)
     reused = _reuse(cfg)
@@ -170,7 +179,22 @@ def run_eval(cfg: EvalConfig, progress: Callable[[str], None] = print) -> list[E
             failed=lambda err: EpisodeRecord(m.key, s, False, "crashed", None, error=err),
         )
 
-    run_jobs([job(m, s) for m, s in todo], cfg.jobs, lambda r: write_record(cfg.out, r), progress)
+    jobs = [job(m, s) for m, s in todo]
+    save = lambda r: write_record(cfg.out, r)  # noqa: E731
+    if cfg.executor == "ray" and jobs:
+        from evaluation.ray_executor import RayExecutor
+
+        ray = RayExecutor(cfg.address, num_cpus=cfg.jobs)
+        try:
+            workers = cfg.jobs if cfg.address is None else max(cfg.jobs, ray.cluster_cpus)
+            progress(
+                f"on Ray ({cfg.address or 'a local instance'}): {workers} episode(s) at a time"
+            )
+            run_jobs(jobs, workers, save, progress, executor=ray)
+        finally:
+            ray.shutdown()
+    else:
+        run_jobs(jobs, cfg.jobs, save, progress)
     records = []
     for s in cfg.seeds:
         for m in cfg.methods:

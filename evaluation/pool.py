@@ -4,13 +4,20 @@ A worker slot is a number in ``0..jobs-1``, held by one episode at a time, so an
 can take resources that belong to its slot (the reach eval's agent port range) without
 racing the episodes beside it. A bug in the runner itself still ends as a recorded
 failure (``Job.failed``), never as a lost episode or a stopped evaluation.
+
+Where the jobs run is a :class:`concurrent.futures.Executor` (anything with ``submit``
+returning a ``Future``): by default a thread pool on this machine (each episode is its
+own ``i2s-flight mission`` process, so threads only wait), or
+:class:`evaluation.ray_executor.RayExecutor` for the nodes of a Ray cluster. Records are
+saved here, on the driver, as each future completes, so the folder format and resuming
+are the same for both.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Generic, Protocol, TypeVar
 
@@ -43,14 +50,19 @@ def run_jobs(
     workers: int,
     save: Callable[[R], object],
     progress: Callable[[str], None],
+    executor: Executor | None = None,
 ) -> None:
-    """Run every job, ``workers`` at a time; ``save`` each record as it comes."""
+    """Run every job, ``workers`` at a time, on ``executor`` (default: a thread pool of
+    ``workers`` threads, shut down at the end; a given one is left to its owner);
+    ``save`` each record as it comes."""
     if workers < 1:
         raise ValueError(f"--jobs must be >= 1, got {workers}")
     t0 = time.monotonic()
     done = 0
     free = list(range(workers))
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    owned = executor is None
+    pool = ThreadPoolExecutor(max_workers=workers) if executor is None else executor
+    try:
         pending: dict[Future[R], tuple[Job[R], int]] = {}
         queue = list(jobs)
         while queue or pending:
@@ -74,3 +86,6 @@ def run_jobs(
                     f"[{done}/{len(jobs)}] {job.label}: {rec.outcome}{detail}, "
                     f"{rec.wall_s:.0f} s wall; elapsed {elapsed / 60:.1f} min, eta {eta / 60:.1f} min"
                 )
+    finally:
+        if owned:
+            pool.shutdown(wait=True, cancel_futures=True)

@@ -61,7 +61,9 @@ def _mission(tmp: Path, port: int, *, request_timeout_s: float, timeout_s: float
 
 
 def _fly(mission: Path, out: Path, seed: int) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    code = fly(FlyOptions(path=mission, out=out, live=False, plots=False, seed=seed))
+    code = fly(
+        FlyOptions(path=mission, out=out, live=False, plots=False, seed=seed, world="door-easy")
+    )
     (run,) = sorted(out.iterdir())
     summary = json.loads((run / "summary.json").read_text())
     assert summary["exit_code"] == code

@@ -42,7 +42,11 @@ def _short_mission(tmp: Path) -> Path:
 
 
 def _fly(mission: Path, out: Path, **kw: Any) -> tuple[int, Path]:
-    code = fly(FlyOptions(path=mission, out=out, seed=SEED, live=False, plots=False, **kw))
+    code = fly(
+        FlyOptions(
+            path=mission, out=out, seed=SEED, world="door-easy", live=False, plots=False, **kw
+        )
+    )
     return code, sorted(p for p in out.iterdir() if p.is_dir())[-1]
 
 

@@ -32,8 +32,10 @@ def _mission_copy(tmp: Path, size: int) -> Path:
     return path
 
 
-def _fly(mission: Path, out: Path, **kw: object) -> dict:
-    code = fly(FlyOptions(path=mission, out=out, live=False, plots=False, **kw))  # type: ignore[arg-type]
+def _fly(mission: Path, out: Path, world: str = "door-easy", **kw: object) -> dict:
+    """One flight; the backend and dialect checks fly the easy layout (their subject is
+    the machinery), the oracle suite and the shipped mission the paper-difficulty door."""
+    code = fly(FlyOptions(path=mission, out=out, world=world, live=False, plots=False, **kw))  # type: ignore[arg-type]
     runs = sorted(out.iterdir())
     summary = json.loads((runs[-1] / "summary.json").read_text())
     assert summary["exit_code"] == code
@@ -58,7 +60,7 @@ def ci_mission(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def oracle_runs(ci_mission: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[int, dict]:
     out = tmp_path_factory.mktemp("runs")
-    return {seed: _fly(ci_mission, out / f"seed{seed}", seed=seed) for seed in SEEDS}
+    return {seed: _fly(ci_mission, out / f"seed{seed}", "door", seed=seed) for seed in SEEDS}
 
 
 @pytest.mark.flight
@@ -130,5 +132,5 @@ def test_baselines_run_through_the_same_machinery(
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_shipped_256px_mission_crosses(tmp_path: Path) -> None:
-    r = _fly(SHIPPED, tmp_path, seed=7)
+    r = _fly(SHIPPED, tmp_path, "door", seed=7)
     assert r["outcome"] == "crossed" and r["exit_code"] == EXIT_OK

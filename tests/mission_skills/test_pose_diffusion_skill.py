@@ -139,7 +139,11 @@ def test_door_mission_flies_the_policies_and_lands(
             {"skill": "pose_diffusion", "model_dir": str(trained_dir), "max_steps": TRAINED_STEPS},
         ],
     )
-    code = fly(FlyOptions(path=mission, out=tmp_path / "runs", live=False, plots=False, seed=3))
+    code = fly(
+        FlyOptions(
+            path=mission, out=tmp_path / "runs", live=False, plots=False, seed=3, world="door-easy"
+        )
+    )
     (run,) = sorted((tmp_path / "runs").iterdir())
     summary = json.loads((run / "summary.json").read_text())
     assert summary["exit_code"] == code
