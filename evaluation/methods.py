@@ -2,7 +2,8 @@
 
 ``oracle`` (privileged expert-path views + RTVS), ``rtvs-final`` (the true final image +
 RTVS, the paper's RTVS baseline), ``cam-axis`` (the final image + the Cam-Axis
-controller), ``ip2p:DIR`` (a trained InstructPix2Pix model folder + RTVS),
+controller), ``ip2p:DIR`` (a trained InstructPix2Pix model folder + RTVS), ``warp:DIR``
+(a trained warp editor, e.g. the shipped ``models/door_cross``, + RTVS),
 ``pose-diffusion:DIR`` (a trained action-diffusion policy). New kinds register in
 :data:`METHOD_KINDS`.
 """
@@ -59,6 +60,11 @@ def _ip2p(spec: str, arg: str) -> Method:
     return Method(spec, _key("ip2p", path), "ip2p", {"model_dir": str(path)}, "rtvs")
 
 
+def _warp(spec: str, arg: str) -> Method:
+    path = _model_dir("warp", arg)
+    return Method(spec, _key("warp", path), "warp", {"model_dir": str(path)}, "rtvs")
+
+
 def _pose_diffusion(spec: str, arg: str) -> Method:
     path = _model_dir("pose-diffusion", arg)
     return Method(
@@ -75,6 +81,7 @@ METHOD_KINDS: dict[str, Callable[[str, str], Method]] = {
     "rtvs-final": _fixed("final-image", "rtvs"),
     "cam-axis": _fixed("final-image", "cam-axis"),
     "ip2p": _ip2p,
+    "warp": _warp,
     "pose-diffusion": _pose_diffusion,
 }
 

@@ -97,6 +97,14 @@ def sitl(
             help="Obey SETUP_SIGNING (PX4: USB only); a key set so is written to --mavlink-key-file.",
         ),
     ] = False,
+    no_privileged: Annotated[
+        bool,
+        typer.Option(
+            "--no-privileged",
+            help="Camera and MAVLink only: no true pose in frames, no render/world/true-state "
+            "queries (what a real vehicle gives; learned foresights fly so).",
+        ),
+    ] = False,
 ) -> None:
     """Run the PyBullet SITL shim: a PX4 (or ArduPilot) vehicle on MAVLink/UDP."""
     from sitl.runner import run_sitl
@@ -118,6 +126,7 @@ def sitl(
             mavlink_key_file=mavlink_key_file,
             mavlink_key_env=mavlink_key_env,
             allow_setup_signing=allow_setup_signing,
+            privileged=not no_privileged,
         )
     )
 
@@ -239,6 +248,35 @@ def dataset_door(
         f"{out}: {len(report.generated)} episodes rendered, {len(report.skipped)} already there, "
         f"{report.seconds:.1f} s; complete: {report.complete}"
     )
+
+
+@dataset_app.command("door-poses")
+def dataset_door_poses(
+    out: Annotated[Path, typer.Option(help="Dataset folder (new, or one to resume).")],
+    seeds: Annotated[int, typer.Option(help="World seeds (rooms).")] = 600,
+    seed: Annotated[
+        int, typer.Option(help="The first world seed (>= 1000000: a held-out set).")
+    ] = 0,
+    samples: Annotated[int, typer.Option(help="Poses per room.")] = 24,
+    size: Annotated[int, typer.Option(help="Image width = height, px.")] = 64,
+    jobs: Annotated[int, typer.Option(help="Worker processes.")] = 1,
+) -> None:
+    """Views at poses around the expert paths with the warp editor's targets
+    (docs/foresight.md); rerun to resume."""
+    from i2s_flight.datasets.door_poses import DoorPosesConfig, generate_door_poses
+
+    try:
+        config = DoorPosesConfig(seeds=seeds, seed_start=seed, samples=samples, size=size)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    if jobs < 1:
+        raise typer.BadParameter(f"--jobs: need >= 1, got {jobs}")
+    try:
+        n = generate_door_poses(out, config, jobs=jobs, progress=typer.echo)
+    except ValueError as e:
+        typer.echo(str(e), err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"{out}: {n} samples")
 
 
 @dataset_app.command("reach")
@@ -407,13 +445,34 @@ def train_foresight(
             help="Architecture when training from scratch: tiny or small (default small)."
         ),
     ] = None,
-    steps: Annotated[int, typer.Option(help="UNet optimiser steps (paper: 30000).")] = 30_000,
-    lr: Annotated[float, typer.Option(help="Learning rate (paper: 5e-5).")] = 5e-5,
+    kind: Annotated[
+        str,
+        typer.Option(
+            help="ip2p (InstructPix2Pix, an image-pair dataset) or warp (the warp editor, a "
+            "door-poses dataset; docs/foresight.md)."
+        ),
+    ] = "ip2p",
+    val: Annotated[
+        Path | None,
+        typer.Option(help="warp: a held-out door-poses folder to measure the subgoals on."),
+    ] = None,
+    threads: Annotated[int, typer.Option(help="warp: torch CPU threads.")] = 2,
+    steps: Annotated[
+        int | None,
+        typer.Option(help="Optimiser steps (ip2p default 30000 as the paper; warp 4000)."),
+    ] = None,
+    lr: Annotated[
+        float | None,
+        typer.Option(help="Learning rate (ip2p default 5e-5 as the paper; warp 2e-3)."),
+    ] = None,
     warmup_steps: Annotated[int, typer.Option(help="Linear warm-up steps (paper: 500).")] = 500,
     lr_schedule: Annotated[
         str, typer.Option(help="After warm-up: constant or cosine.")
     ] = "constant",
-    batch_size: Annotated[int, typer.Option(help="Pairs per micro-batch (paper: 4).")] = 4,
+    batch_size: Annotated[
+        int | None,
+        typer.Option(help="Pairs per micro-batch (ip2p default 4 as the paper; warp 64)."),
+    ] = None,
     grad_accum: Annotated[
         int, typer.Option(help="Micro-batches per optimiser step (paper: 4).")
     ] = 4,
@@ -453,7 +512,16 @@ def train_foresight(
     ] = False,
     no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bar.")] = False,
 ) -> None:
-    """Train an InstructPix2Pix foresight (docs/foresight.md); the final model is OUT/model."""
+    """Train a foresight model (docs/foresight.md): InstructPix2Pix (--kind ip2p) or the
+    warp editor (--kind warp); the final model is OUT/model."""
+    if kind == "warp":
+        _train_warp(data, out, val, steps, lr, batch_size, threads, seed, max_minutes)
+        return
+    if kind != "ip2p":
+        raise typer.BadParameter(f"--kind: expected ip2p or warp, got {kind!r}")
+    steps = 30_000 if steps is None else steps
+    lr = 5e-5 if lr is None else lr
+    batch_size = 4 if batch_size is None else batch_size
     if init is not None and config is not None:
         raise typer.BadParameter(
             "--init and --config exclude each other (--init's model has its own)"
@@ -483,6 +551,48 @@ def train_foresight(
         f"{out}: {report.step} steps ({report.vae_step} VAE steps), {report.stopped}, "
         f"{report.seconds:.0f} s on {report.device} ({report.precision}){last}; "
         f"model: {report.model_dir}"
+    )
+
+
+def _train_warp(
+    data: Path,
+    out: Path,
+    val: Path | None,
+    steps: int | None,
+    lr: float | None,
+    batch_size: int | None,
+    threads: int,
+    seed: int,
+    max_minutes: float | None,
+) -> None:
+    try:
+        from i2s_flight.foresight.warp_train import WarpTrainConfig, train_warp
+    except ModuleNotFoundError as e:
+        typer.echo(f"train-foresight: {e.name} is missing; pip install 'i2s-flight[ml]'", err=True)
+        raise typer.Exit(2) from None
+    defaults = WarpTrainConfig()
+    cfg = WarpTrainConfig(
+        steps=steps or defaults.steps,
+        lr=lr or defaults.lr,
+        batch_size=batch_size or defaults.batch_size,
+        threads=threads,
+        seed=seed,
+        max_minutes=max_minutes,
+    )
+    try:
+        report = train_warp(data, out, cfg, val=val, progress=typer.echo)
+    except ValueError as e:
+        typer.echo(f"train-foresight: {e}", err=True)
+        raise typer.Exit(2) from None
+    quality = report.get("val", {}).get("warp_model")
+    measured = (
+        f"; held-out subgoals at {quality['of_copy']:.2f} of copying's photometric error"
+        if quality
+        else ""
+    )
+    typer.echo(
+        f"{out}: {report['steps']} steps ({report['stopped']}), {report['wall_s']:.0f} s on the "
+        f"CPU with {threads} torch thread(s){measured}; model: {out / 'model'}"
     )
 
 

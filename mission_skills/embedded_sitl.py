@@ -81,6 +81,7 @@ class SitlOptions:
     lockstep: bool = True
     speed: float = 1.0
     deterministic: bool = False  # deterministic lockstep (sitl --deterministic)
+    privileged: bool = True  # False: sitl --no-privileged (camera and MAVLink only)
     width: int = 256
     height: int = 256
     rate_hz: float = 30.0
@@ -142,6 +143,8 @@ class EmbeddedSitl(EmbeddedProcess):
             cmd += ["--mavlink-key-file", str(o.mavlink_key_file.resolve())]
         if o.mavlink_key_env is not None:
             cmd += ["--mavlink-key-env", o.mavlink_key_env]
+        if not o.privileged:
+            cmd.append("--no-privileged")
         if o.deterministic:
             return [*cmd, "--deterministic"]
         return cmd + (["--lockstep"] if o.lockstep else ["--speed", str(o.speed)])

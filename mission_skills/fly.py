@@ -164,12 +164,14 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
                     if mission.vehicle.signing
                     else None,
                     deterministic=opts.deterministic,
+                    privileged=needs_privileged(mission, opts),
                 ),
                 record_path=run.path / "judge.json",
             )
             console.print(
                 f"starting the embedded SITL ({opts.world} world, seed {opts.seed}, {opts.sitl_autopilot}, "
-                f"{'deterministic lockstep' if opts.deterministic else 'lockstep'})"
+                f"{'deterministic lockstep' if opts.deterministic else 'lockstep'}"
+                f"{'' if sitl.options.privileged else '; camera and MAVLink only, no privileged outputs'})"
             )
             sitl.start()
             connection = sitl.url
@@ -210,6 +212,16 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
         f"[{colour}]mission {mission.name}: {summary['outcome']} (exit {code})[/{colour}]  {run.path}"
     )
     return code
+
+
+def needs_privileged(mission: Mission, opts: FlyOptions) -> bool:
+    """Whether the embedded SITL must serve its privileged outputs (true poses, renders,
+    the world): only for the privileged foresights, the oracle and ``final-image``
+    without an image. A learned foresight flies on what a real vehicle gives."""
+    fs = mission.foresight
+    name = opts.foresight or (fs.backend if fs else None)
+    options = dict(fs.options) if fs and not opts.foresight else {}
+    return name == "oracle" or (name == "final-image" and "image" not in options)
 
 
 def _check_names(mission: Mission, opts: FlyOptions) -> None:

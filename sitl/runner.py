@@ -31,6 +31,7 @@ def run_sitl(
     mavlink_key_file: Path | None = None,
     mavlink_key_env: str | None = None,
     allow_setup_signing: bool = False,
+    privileged: bool = True,
 ) -> int:
     from i2s_flight.autopilot.signing import resolve_key
     from i2s_flight.frames import CameraMount
@@ -58,6 +59,7 @@ def run_sitl(
             camera=spec,
             zenoh_endpoint=zenoh_endpoint,
             record_path=record,
+            privileged=privileged,
             gui=gui,
         )
         key = resolve_key(mavlink_key_file, mavlink_key_env)  # before any socket opens

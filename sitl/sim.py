@@ -71,6 +71,11 @@ class SimConfig:
     # a frame left unacknowledged this long (wall s) is stepped past, with a warning.
     deterministic: bool = False
     deterministic_backstop_s: float = 120.0
+    # Privileged outputs on Zenoh: the true camera pose in every frame (and its depth),
+    # the render queryable, the world description and the true state. False: a camera
+    # and MAVLink only, as a real vehicle gives (for learned foresights; the oracle
+    # then has nothing to render with).
+    privileged: bool = True
 
     def __post_init__(self) -> None:
         if self.autopilot not in ("px4", "ardupilot"):
@@ -158,8 +163,12 @@ class Simulator:
         v = cfg.vehicle_name
         self._clock_pub = self._zenoh.declare_publisher(keys.clock(v))
         self._judge_pub = self._zenoh.declare_publisher(keys.judge(v))
-        self._state_pub = self._zenoh.declare_publisher(keys.state_true(v))
         self._cam_pub = CameraPublisher(self._zenoh, v, cfg.camera) if cfg.camera else None
+        if not cfg.privileged:
+            self._state_pub = None
+            self._open_ack(v)
+            return
+        self._state_pub = self._zenoh.declare_publisher(keys.state_true(v))
         if self.renderer is not None:
             self._zenoh_parts.append(
                 RenderQueryable(self._zenoh, v, self.renderer, clock=lambda: self.t_s)
@@ -171,7 +180,9 @@ class Simulator:
                 keys.world_info(v), lambda q: q.reply(q.key_expr, world_json)
             )
         )
+        self._open_ack(v)
 
+    def _open_ack(self, v: str) -> None:
         def on_ack(sample: Any) -> None:
             try:
                 self.gate.ack(int(sample.payload.to_bytes().decode("ascii")))
@@ -244,6 +255,10 @@ class Simulator:
 
     def _publish_frame(self, frame: Frame, st: VehicleState) -> None:
         assert self._cam_pub is not None
+        if self._state_pub is None:  # not privileged: what a real camera gives
+            frame = Frame(frame.rgb, frame.stamp_s, frame.intrinsics, frame.index)
+            self._cam_pub.publish(frame)
+            return
         self._cam_pub.publish(frame)
         self._state_pub.put(json.dumps(_state_json(st)).encode())
 

@@ -1,7 +1,8 @@
 """Subgoal generators behind the Foresight protocol, chosen by name from ``FORESIGHTS``.
 
 Registered: ``final-image`` (one fixed goal image; the RTVS baseline), ``ip2p`` (the
-learned InstructPix2Pix model from a local folder; torch loads on first use), ``oracle``
+learned InstructPix2Pix model from a local folder; torch loads on first use), ``warp``
+(the learned warp editor that flies the door by default; torch loads on first use), ``oracle``
 (PRIVILEGED simulator foresight over Zenoh) and ``remote`` (a foresight service over
 Zenoh); the last two are imported only when one is built, so this package stays free of
 Zenoh and the simulator.
@@ -14,6 +15,7 @@ from typing import Any
 from i2s_flight.foresight import (
     final_image,  # noqa: F401  (registers final-image)
     ip2p,  # noqa: F401  (registers "ip2p"; imports no torch)
+    warp,  # noqa: F401  (registers "warp", the shipped door editor; imports no torch)
 )
 from i2s_flight.foresight.base import (
     FORESIGHTS,

@@ -1,0 +1,170 @@
+"""``warp``: the learned image editor that flies the door by default.
+
+The subgoal is the current frame warped by the homography of the next camera motion and
+the wall ahead (:mod:`~i2s_flight.foresight.warp_geometry`), the six numbers predicted
+from the view and the prompt by a small network (:mod:`~i2s_flight.foresight.warp_model`)
+trained on this CPU (``i2s-flight train-foresight --kind warp``). It reads nothing but
+the camera image and its intrinsics: no pose, no simulator (``privileged = False``).
+
+Each ``imagine()``, in the backend's worker thread (the event loop keeps flying):
+
+1. the view resized to the model's input (64 px, area filter), the six numbers predicted;
+2. when the predicted motion is below ``arrive_m`` and ``arrive_deg`` the editor says
+   "you are there": the subgoal is the view itself, so the next subgoal equals it within
+   ``eps_p`` and Algorithm 1 ends in front of the door, as with the oracle's last view;
+3. else the full-resolution frame is warped with the frame's own intrinsics.
+
+``model_dir``: a folder with ``config.json`` and ``model.safetensors``. A relative path
+is looked up from the working directory, then from this source tree's root (where the
+shipped ``models/`` folder lies), so ``model_dir: models/door_cross`` works from any
+folder of a clone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from i2s_flight.foresight.base import (
+    FORESIGHTS,
+    ForesightError,
+    Observation,
+    Subgoal,
+    check_subgoal,
+)
+from i2s_flight.foresight.warp_geometry import WarpParams, warp_view
+
+SOURCE_ROOT = Path(__file__).resolve().parents[2]
+MODEL_KIND = "i2s-warp"  # = warp_model.MODEL_KIND (that module imports torch)
+
+
+def resolve_model_dir(model_dir: str | Path) -> Path:
+    """``model_dir`` as given if it exists, else relative to the source tree's root."""
+    p = Path(model_dir).expanduser()
+    if p.is_dir() or p.is_absolute():
+        return p
+    alt = SOURCE_ROOT / p
+    return alt if alt.is_dir() else p
+
+
+@FORESIGHTS.register("warp")
+class WarpForesight:
+    """The warp editor from ``model_dir`` (module docstring)."""
+
+    name = "warp"
+    privileged = False
+
+    def __init__(
+        self,
+        model_dir: str | Path,
+        *,
+        arrive_m: float = 0.06,
+        arrive_deg: float = 2.0,
+        torch_threads: int | None = 1,
+    ) -> None:
+        self.model_dir = resolve_model_dir(model_dir)
+        cfg_path = self.model_dir / "config.json"
+        try:
+            config = json.loads(cfg_path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ForesightError(
+                f"warp: {str(self.model_dir)!r} has no config.json (looked in the working "
+                f"directory and under {SOURCE_ROOT}); train one with "
+                "`i2s-flight train-foresight --kind warp`"
+            ) from None
+        except (OSError, ValueError) as e:
+            raise ForesightError(f"warp: cannot read {cfg_path}: {e}") from None
+        if config.get("kind") != MODEL_KIND:
+            raise ForesightError(
+                f"warp: {cfg_path} is not a warp model (kind {config.get('kind')!r})"
+            )
+        for name, v in (("arrive_m", arrive_m), ("arrive_deg", arrive_deg)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ForesightError(f"warp: {name} must be >= 0, got {v!r}")
+        self.prompts = tuple(config.get("prompts", ()))
+        self.size = int(config["size"])
+        self.arrive_m, self.arrive_rad = float(arrive_m), math.radians(arrive_deg)
+        self.torch_threads = torch_threads
+        self._model: Any = None
+        self._executor: ThreadPoolExecutor | None = ThreadPoolExecutor(1, thread_name_prefix="warp")
+        self.calls = 0
+
+    def reset(self) -> None:
+        """The editor keeps no episode state."""
+
+    async def load(self) -> None:
+        await self._run(self._ensure_loaded)
+
+    async def imagine(self, observation: Observation, prompt: str) -> Subgoal:
+        if prompt not in self.prompts:
+            raise ForesightError(
+                f"warp: model {str(self.model_dir)!r} was trained for {list(self.prompts)}, "
+                f"not {prompt!r}"
+            )
+        frame = observation.frame
+        if frame.intrinsics is None:
+            raise ForesightError("warp: the frame has no intrinsics (needed to warp it)")
+        t0 = time.perf_counter()
+        rgb, info = await self._run(self._edit, frame.rgb, frame.intrinsics.K, prompt)
+        self.calls += 1
+        info["latency_s"] = time.perf_counter() - t0
+        info["model"] = str(self.model_dir)
+        subgoal = Subgoal(rgb=rgb, stamp_s=frame.stamp_s, source=self.name, info=info)
+        return check_subgoal(self.name, subgoal, observation)
+
+    async def close(self) -> None:
+        executor, self._executor = self._executor, None
+        if executor is not None:
+            await asyncio.to_thread(executor.shutdown, wait=True, cancel_futures=True)
+        self._model = None
+
+    # --------------------------------------------------------------- worker side
+
+    async def _run(self, fn: Any, *args: Any) -> Any:
+        if self._executor is None:
+            raise ForesightError(f"warp: backend for {str(self.model_dir)!r} is closed")
+        return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
+
+    def _ensure_loaded(self) -> Any:
+        if self._model is None:
+            import torch
+
+            from i2s_flight.foresight.warp_model import load_warp_model
+
+            if self.torch_threads is not None:
+                torch.set_num_threads(self.torch_threads)
+            try:
+                self._model = load_warp_model(self.model_dir)
+            except ValueError as e:
+                raise ForesightError(f"warp: {e}") from e
+        return self._model
+
+    def _edit(
+        self, rgb: np.ndarray, K: np.ndarray, prompt: str
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        import torch
+
+        model = self._ensure_loaded()
+        small = cv2.resize(rgb, (self.size, self.size), interpolation=cv2.INTER_AREA)
+        x = torch.from_numpy(np.ascontiguousarray(small)).permute(2, 0, 1)[None].float() / 255.0
+        with torch.no_grad():
+            y = model(x, torch.tensor([model.prompt_index(prompt)]))
+        params = WarpParams.from_array(model.denormalise(y)[0])
+        arrived = params.motion_m < self.arrive_m and abs(params.dyaw_rad) < self.arrive_rad
+        out = np.array(rgb, copy=True) if arrived else warp_view(rgb, params, K)
+        info = {
+            "arrived": bool(arrived),
+            "t_m": [round(float(v), 4) for v in params.t_m],
+            "dyaw_deg": round(math.degrees(params.dyaw_rad), 2),
+            "wall_heading_deg": round(math.degrees(params.wall_heading_rad), 2),
+            "wall_distance_m": round(params.wall_distance_m, 3),
+        }
+        return out, info
