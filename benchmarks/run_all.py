@@ -113,6 +113,10 @@ BENCHMARKS: dict[str, Bench] = {
         "--seconds", "5", timeout_s=900,
         quick=("--repeats", "1", "--seconds", "2", "--sizes", "64"), quick_timeout_s=240,
     ),
+    "warp_foresight": _bench(
+        "warp_foresight.py", "warp foresight latency (the shipped door model)", "--repeats",
+        "20", timeout_s=180, quick=("--repeats", "3"), quick_timeout_s=120,
+    ),
     "eval_throughput": _bench(
         "eval_throughput.py", "i2s-flight eval door: episodes/min, sim-s per wall-s",
         "--seeds", "1000000-1000001", timeout_s=600,

@@ -231,13 +231,17 @@ def eval_doc(
     notes: Annotated[
         Path | None, typer.Option(help="A Markdown file whose text goes under the title.")
     ] = None,
+    keep: Annotated[
+        list[str] | None,
+        typer.Option(help="Carry the page's section of this name over as it is (repeatable)."),
+    ] = None,
 ) -> None:
     """Write docs/results.md (tables, commands, plots) from results folders."""
     from evaluation.results_doc import write_results_doc
 
     try:
         text = notes.read_text(encoding="utf-8") if notes else ""
-        page = write_results_doc(folders, to, text)
+        page = write_results_doc(folders, to, text, keep=list(keep or []))
     except (ValueError, OSError) as e:
         typer.secho(str(e), fg="red", err=True)
         raise typer.Exit(2) from None

@@ -4,6 +4,11 @@
 folder's plots next to the page (``docs/results/<folder name>/``) and writes the page:
 per folder (a door or a reach evaluation) its table, the command that made it (from
 ``eval.json``), the seeds, and the plots. Rerunning on the same folders writes the same page.
+
+``--keep NAME`` carries the section ``## NAME`` of the page being replaced over as it
+was (its folder may be gone: an earlier machine's run), under a generated note, after the
+new sections. A section kept from a page written before the ``door`` world drew start
+poses (its command has no ``--world``) says that it flew what is now ``--world door-easy``.
 """
 
 from __future__ import annotations
@@ -33,6 +38,9 @@ def _section(folder: Path, page: Path) -> str:
     methods, options = _command_methods(list(ident.get("methods", {}).values()))
     size = f" --size {ident['size']}" if ident.get("size") else ""
     task = ident.get("task", "door")
+    if task == "door" and ident.get("world", "door-easy") != "door":
+        # Folders from before the door world drew start poses have no world: door-easy.
+        size += f" --world {ident.get('world', 'door-easy')}"
     tasks = f" --tasks {','.join(results['tasks'])}" if results.get("tasks") else ""
     cmd = (
         f"i2s-flight eval {task} --seeds {_seed_text(seeds)}{tasks} --methods {methods}"
@@ -70,13 +78,44 @@ def _seed_text(seeds: Sequence[int]) -> str:
     return ",".join(str(s) for s in seeds)
 
 
-def write_results_doc(folders: Sequence[Path], page: Path, notes: str = "") -> Path:
+KEPT_NOTE = """## Earlier sections, kept
+
+Carried over from the page this one replaced (`eval doc --keep`); their folders are not
+on the machine that wrote this page. A section whose command has no `--world` was flown
+before the `door` world drew start poses: rerun it with `--world door-easy` added.
+"""
+
+
+def kept_sections(page: Path, names: Sequence[str]) -> list[str]:
+    """The sections ``## NAME`` of an existing page, verbatim (ValueError naming a missing one)."""
+    text = page.read_text(encoding="utf-8") if page.is_file() else ""
+    found: dict[str, str] = {}
+    for chunk in text.split("\n## ")[1:]:
+        title = chunk.split("\n", 1)[0].strip()
+        found[title] = "## " + chunk.rstrip() + "\n"
+    missing = [n for n in names if n not in found]
+    if missing:
+        raise ValueError(
+            f"eval doc --keep: {page} has no section {', '.join(missing)}; it has {', '.join(found) or 'none'}"
+        )
+    return [found[n] for n in names]
+
+
+def write_results_doc(
+    folders: Sequence[Path], page: Path, notes: str = "", keep: Sequence[str] = ()
+) -> Path:
     if not folders:
         raise ValueError("eval doc: give at least one results folder")
+    clash = {f.name for f in folders} & set(keep)
+    if clash:
+        raise ValueError(f"eval doc: {', '.join(sorted(clash))} is both a folder and --keep")
+    kept = kept_sections(page, keep)
     page.parent.mkdir(parents=True, exist_ok=True)
     parts = [HEADER]
     if notes:
         parts.append(notes.strip() + "\n")
     parts += [_section(f, page) for f in folders]
+    if kept:
+        parts += [KEPT_NOTE, *kept]
     page.write_text("\n".join(parts), encoding="utf-8")
     return page

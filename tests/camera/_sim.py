@@ -27,6 +27,7 @@ def running_sim(
     instance: int,
     *,
     seed: int = 3,
+    world: str = "door-easy",
     width: int = 64,
     height: int = 48,
     rate_hz: float = 20.0,
@@ -37,7 +38,7 @@ def running_sim(
     assert 130 <= instance <= 149, instance
     sim = Simulator(
         SimConfig(
-            world="door-easy",
+            world=world,
             seed=seed,
             instance=instance,
             zenoh_endpoint=endpoint(port),

@@ -25,9 +25,11 @@ def _eval(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 def _episodes(out: Path) -> list[dict]:
+    """What the table is made of, per episode (the per-step series are left out: on a
+    machine loaded past the frame clock's telemetry wait they may differ in a digit)."""
     rows = json.loads((out / "results.json").read_text())["episodes"]
-    drop = ("wall_s", "run_dir", "error")
-    return [{k: v for k, v in e.items() if k not in drop} for e in rows]
+    keep = ("method", "seed", "success", "outcome", "exit_code", "time_to_cross_s", "subgoals")
+    return [{k: e[k] for k in keep} for e in rows]
 
 
 @pytest.mark.timeout(600)

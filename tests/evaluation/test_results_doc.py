@@ -50,3 +50,28 @@ def test_method_options_come_back_as_command_arguments() -> None:
         "oracle,ip2p:m/model",
         " --method-option ip2p.image_guidance=1.5 --method-option ip2p.steps=50",
     )
+
+
+def test_the_world_shows_in_the_command_and_kept_sections_come_over(tmp_path: Path) -> None:
+    old = _folder(tmp_path)  # an identity without "world": flown before start poses
+    page = tmp_path / "docs" / "results.md"
+    write_results_doc([old], page)
+    assert "--size 128 --world door-easy --out door-heldout" in page.read_text()
+    new = tmp_path / "paper"
+    new.mkdir()
+    recs = [EpisodeRecord("cam-axis", 1000000, False, "collision", 1, None, 1)]
+    ident = {"task": "door", "size": 128, "world": "door", "methods": {"cam-axis": "cam-axis"}}
+    (new / "eval.json").write_text(json.dumps({"identity": ident}))
+    write_results(new, recs, {"cam-axis": "cam-axis"}, [1000000])
+    old_section = page.read_text().split("## door-heldout", 1)[1]
+    write_results_doc([new], page, keep=["door-heldout"])
+    text = page.read_text()
+    assert "--methods cam-axis --size 128 --out paper" in text  # the default world: no flag
+    assert (
+        text.index("## paper")
+        < text.index("## Earlier sections, kept")
+        < text.index("## door-heldout")
+    )
+    assert text.split("## door-heldout", 1)[1].strip() == old_section.strip()
+    with pytest.raises(ValueError, match="no section nowhere"):
+        write_results_doc([new], page, keep=["nowhere"])
