@@ -9,7 +9,8 @@ STAMP   := $(VENV)/.installed
 # multi-GB CUDA build, so torch is pinned and installed first.
 TORCH   ?= torch==2.13.0
 EXTRAS  ?= sim,ml,plots,dev,fuzz,ray
-SEED    ?= 7
+# make fly: a held-out room (world seeds >= 1,000,000 are never trained on).
+SEED    ?= 1000007
 PYTEST_ARGS ?=
 SOAK_MINUTES ?= 10
 FUZZ_SECONDS ?= 30

@@ -187,7 +187,9 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
         "file": str(opts.path),
         "connection": connection,
         "seed": opts.seed,
-        "world": opts.world if connection == SITL_CONNECTION or sitl is not None else None,
+        "world": opts.world if sitl is not None else None,
+        # Whether the embedded SITL served its privileged outputs (true poses, renders).
+        "sitl_privileged": sitl.options.privileged if sitl is not None else None,
         "run_dir": str(run.path),
         "foresight": opts.foresight or (mission.foresight.backend if mission.foresight else None),
         **report,

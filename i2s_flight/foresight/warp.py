@@ -66,8 +66,8 @@ class WarpForesight:
         self,
         model_dir: str | Path,
         *,
-        arrive_m: float = 0.06,
-        arrive_deg: float = 2.0,
+        arrive_m: float = 0.1,
+        arrive_deg: float = 3.0,
         torch_threads: int | None = 1,
     ) -> None:
         self.model_dir = resolve_model_dir(model_dir)

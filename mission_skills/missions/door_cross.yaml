@@ -4,7 +4,7 @@
 #
 # Copy this file to write your own mission. The whole file is validated before anything is
 # sent to the vehicle; an error names file:line, the field and the value, e.g.
-#   door_cross.yaml:91: steps[3].forward.speed_m_s: must be > 0, got -1.0
+#   door_cross.yaml:99: steps[3].forward.speed_m_s: must be > 0, got -1.0
 # Unknown fields are errors, so a typo never silently falls back to a default.
 #
 # Units are in the names: _m metres, _m_s metres per second, _deg degrees, _s seconds.
@@ -12,8 +12,9 @@
 
 name: door_cross                # used in the run folder name: runs/<timestamp>_door_cross/
 description: >-
-  Take off in front of a door (about 2 m tall), let the foresight model imagine the
-  views that lead up to the door and servo through them, then fly straight through.
+  Take off facing roughly towards a door (about 2 m tall, some of its frame in view), let
+  the foresight model imagine the views that lead up to the door and servo through them,
+  then fly straight through.
 
 # How to reach the autopilot; the command line's --connect overrides it. "sitl" starts
 # the embedded simulator. PX4 SITL: udpin://0.0.0.0:14540. A real drone over a radio or
@@ -23,15 +24,21 @@ vehicle:
   autopilot: mavlink            # mavlink (pymavlink; PX4 and ArduPilot) or mavsdk (PX4)
   connect_timeout_s: 30
 
-# The subgoal generator. "oracle" renders the privileged simulator view a little way along
-# the path through the door: SITL only, it needs no model. On a real drone use the
-# fine-tuned InstructPix2Pix model, e.g.
-#   backend: ip2p
-#   options: {model_dir: /path/to/door_cross_ip2p, steps: 100, image_guidance: 1.5, text_guidance: 7.5}
-# or a model served on another machine (backend: remote).
+# The subgoal generator: the shipped learned editor (models/door_cross, trained on a CPU;
+# its model card says how and what it measured). It imagines the next view from the camera
+# image alone (no pose, no simulator), so it flies a real drone the same way, and the
+# embedded SITL then serves nothing privileged. A relative model_dir is looked up from the
+# working directory, then from the source tree's root. Alternatives:
+#   --foresight oracle          the PRIVILEGED simulator view along the expert path (SITL only)
+#   backend: ip2p               the paper's InstructPix2Pix, e.g.
+#     options: {model_dir: /path/to/door_cross_ip2p, steps: 100, image_guidance: 1.5, text_guidance: 7.5}
+#   backend: remote             a model served on another machine
 foresight:
-  backend: oracle
-  options: {}
+  backend: warp
+  options:
+    model_dir: models/door_cross
+    arrive_m: 0.1               # a predicted step shorter than this (and arrive_deg) means
+    arrive_deg: 3.0             # "in front of the door": the subgoal is the view itself
 
 # The safety governor's limits (i2s_flight/safety.py). Every setpoint passes the governor;
 # anything left out keeps its default. The mission is refused if a step asks for more
@@ -79,10 +86,11 @@ steps:
     eps_phi: 650                # photometric error sum((I - I*)^2) / (H * W), uint8 RGB;
                                 # 650 as in the authors' PyBullet code (RTVS used 500)
     eps_p: 200                  # MSE between successive subgoals (authors' code: 200)
-    subgoal_budget: 12          # at most this many subgoals (the paper's sequences: 9 frames)
+    subgoal_budget: 16          # at most this many subgoals (the paper's sequences: 9 frames;
+                                # a door 5 m ahead and 1.5 m aside takes up to 14)
     servo_max_steps: 300        # control steps per subgoal before imagining the next one
     controller: rtvs            # the paper's IBVS controller; also ibvs, lm, photometric, cam-axis
-    timeout_s: 180              # the whole step; on timeout the mission holds, then lands
+    timeout_s: 240              # the whole step; on timeout the mission holds, then lands
 
   # 4. The hard-coded skill: fly straight through the door. 2 m clears the frame and the
   #    drone's own length; 0.5 m/s is slow enough to stop if something goes wrong.

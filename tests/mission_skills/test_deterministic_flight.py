@@ -21,6 +21,8 @@ SEED = 1000003
 def _short_mission(tmp: Path) -> Path:
     data = yaml.safe_load((MISSIONS_DIR / "door_cross.yaml").read_text())
     data["camera"]["width"] = data["camera"]["height"] = 64
+    # The oracle: its renders go over the shim's queryable, the most timing-sensitive path.
+    data["foresight"] = {"backend": "oracle", "options": {}}
     data["steps"] = [
         {"skill": "takeoff", "alt_m": 1.2},
         {"skill": "hold", "duration_s": 0.5},

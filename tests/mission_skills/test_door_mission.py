@@ -5,8 +5,8 @@ CI flies a 128x128-camera copy of the shipped mission (the shipped one uses the 
 256x256; ``-m slow`` flies that one too) so the whole set stays within a few minutes. The
 same mission through MAVSDK, in the ArduPilot dialect and with the two baselines is
 ``-m slow`` (the backends' own flights, tests/autopilot and tests/sitl, stay in CI; the
-evaluation flies the baselines). Flights run one at a time: flown two at a time, seeds
-that cross alone failed (a cause to find; wall-clock limits in the app are suspects).
+evaluation flies the baselines). The shipped model's suite flies deterministically
+(`--deterministic`: the flights are the same whatever the machine's load).
 """
 
 from __future__ import annotations
@@ -21,7 +21,9 @@ from mission_skills.fly import EXIT_OK, FlyOptions, fly
 from mission_skills.schema import MISSIONS_DIR
 
 SHIPPED = MISSIONS_DIR / "door_cross.yaml"
-SEEDS = (0, 1, 2, 3, 4)
+SEEDS = (0, 1, 2, 3, 4)  # the machinery checks (door-easy)
+# The shipped model's suite: held-out rooms outside the 50 of docs/results.md.
+HELD_OUT = (1_000_050, 1_000_051, 1_000_052, 1_000_053, 1_000_054)
 
 
 def _mission_copy(tmp: Path, size: int) -> Path:
@@ -58,39 +60,57 @@ def ci_mission(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def oracle_runs(ci_mission: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[int, dict]:
+def shipped_runs(ci_mission: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[int, dict]:
+    """The shipped mission as `make fly` flies it (the learned warp model), on the paper's
+    door world, held-out rooms."""
     out = tmp_path_factory.mktemp("runs")
-    return {seed: _fly(ci_mission, out / f"seed{seed}", "door", seed=seed) for seed in SEEDS}
+    return {
+        seed: _fly(ci_mission, out / f"seed{seed}", "door", seed=seed, deterministic=True)
+        for seed in HELD_OUT
+    }
 
 
 @pytest.mark.flight
 @pytest.mark.timeout(1200)  # the fixture flies all five seeds
-def test_oracle_crosses_the_door_in_at_least_four_of_five_seeds(
-    oracle_runs: dict[int, dict],
+def test_the_shipped_model_crosses_the_door_in_at_least_four_of_five_held_out_rooms(
+    shipped_runs: dict[int, dict],
 ) -> None:
     rows = [
         (s, r["outcome"], r["exit_code"], r.get("sitl", {}).get("t_s"))
-        for s, r in oracle_runs.items()
+        for s, r in shipped_runs.items()
     ]
     print("\nseed outcome exit sim_time_s")
     for row in rows:
         print(*row)
-    crossed = sum(r["outcome"] == "crossed" for r in oracle_runs.values())
+    crossed = sum(r["outcome"] == "crossed" for r in shipped_runs.values())
     assert crossed >= 4, rows
-    for r in oracle_runs.values():
-        if r["outcome"] == "crossed":
-            assert r["exit_code"] == EXIT_OK
+    for r in shipped_runs.values():
+        assert r["foresight"] == "warp"
+        # Nothing privileged was served: no true poses in frames, no renders, no world.
+        assert r["sitl_privileged"] is False
+        if r["outcome"] == "crossed" and r["exit_code"] == EXIT_OK:
             assert _landed(r)
+    assert sum(r["exit_code"] == EXIT_OK for r in shipped_runs.values()) >= 4, rows
+
+
+@pytest.mark.flight
+@pytest.mark.timeout(600)
+def test_the_oracle_flies_the_paper_door_from_its_drawn_start(
+    ci_mission: Path, tmp_path: Path
+) -> None:
+    r = _fly(ci_mission, tmp_path, "door", seed=HELD_OUT[0], foresight="oracle", deterministic=True)
+    assert r["outcome"] == "crossed" and r["exit_code"] == EXIT_OK, r.get("report")
+    assert r["sitl_privileged"] is True
 
 
 @pytest.mark.flight
 @pytest.mark.timeout(1200)
 def test_every_setpoint_of_a_flight_is_logged_with_the_governor(
-    oracle_runs: dict[int, dict],
+    shipped_runs: dict[int, dict],
 ) -> None:
     from i2s_flight.flightlog import read_log
 
-    summary = oracle_runs[SEEDS[0]]
+    summary = shipped_runs[HELD_OUT[0]]
     records = read_log(Path(summary["run_dir"]) / "flight.jsonl", kinds=("setpoint",))
     assert len(records) == summary["setpoints_sent"] > 100
 
@@ -132,5 +152,5 @@ def test_baselines_run_through_the_same_machinery(
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_shipped_256px_mission_crosses(tmp_path: Path) -> None:
-    r = _fly(SHIPPED, tmp_path, "door", seed=7)
+    r = _fly(SHIPPED, tmp_path, "door", seed=1_000_007)  # as `make fly` does
     assert r["outcome"] == "crossed" and r["exit_code"] == EXIT_OK

@@ -71,6 +71,7 @@ def _door_mission(tmp: Path, steps: list[dict[str, Any]]) -> Path:
     hold and a 0.3 m forward leg (the policies may stop anywhere before the wall)."""
     data = yaml.safe_load((MISSIONS_DIR / "door_cross.yaml").read_text())
     data["camera"]["width"] = data["camera"]["height"] = SIZE
+    data.pop("foresight")  # the policies need none
     out: list[dict[str, Any]] = []
     for step in data["steps"]:
         if step["skill"] == "imagine_servo":
