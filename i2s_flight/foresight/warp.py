@@ -9,7 +9,8 @@ the camera image and its intrinsics: no pose, no simulator (``privileged = False
 Each ``imagine()``, in the backend's worker thread (the event loop keeps flying):
 
 1. the view resized to the model's input (64 px, area filter), the six numbers predicted;
-2. when the predicted motion is below ``arrive_m`` and ``arrive_deg`` the editor says
+2. when the predicted motion is below ``arrive_m`` (0.2 m; the editor's steps are 0.6 m
+   and its translation error about 0.1 m) and ``arrive_deg`` (5 deg) the editor says
    "you are there": the subgoal is the view itself, so the next subgoal equals it within
    ``eps_p`` and Algorithm 1 ends in front of the door, as with the oracle's last view;
 3. else the full-resolution frame is warped with the frame's own intrinsics.
@@ -66,8 +67,8 @@ class WarpForesight:
         self,
         model_dir: str | Path,
         *,
-        arrive_m: float = 0.1,
-        arrive_deg: float = 3.0,
+        arrive_m: float = 0.2,
+        arrive_deg: float = 5.0,
         torch_threads: int | None = 1,
     ) -> None:
         self.model_dir = resolve_model_dir(model_dir)

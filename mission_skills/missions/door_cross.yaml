@@ -4,7 +4,7 @@
 #
 # Copy this file to write your own mission. The whole file is validated before anything is
 # sent to the vehicle; an error names file:line, the field and the value, e.g.
-#   door_cross.yaml:99: steps[3].forward.speed_m_s: must be > 0, got -1.0
+#   door_cross.yaml:101: steps[3].forward.speed_m_s: must be > 0, got -1.0
 # Unknown fields are errors, so a typo never silently falls back to a default.
 #
 # Units are in the names: _m metres, _m_s metres per second, _deg degrees, _s seconds.
@@ -37,8 +37,8 @@ foresight:
   backend: warp
   options:
     model_dir: models/door_cross
-    arrive_m: 0.1               # a predicted step shorter than this (and arrive_deg) means
-    arrive_deg: 3.0             # "in front of the door": the subgoal is the view itself
+    arrive_m: 0.2               # a predicted step shorter than this (and arrive_deg) means
+    arrive_deg: 5.0             # "in front of the door": the subgoal is the view itself
 
 # The safety governor's limits (i2s_flight/safety.py). Every setpoint passes the governor;
 # anything left out keeps its default. The mission is refused if a step asks for more
@@ -88,7 +88,9 @@ steps:
     eps_p: 200                  # MSE between successive subgoals (authors' code: 200)
     subgoal_budget: 16          # at most this many subgoals (the paper's sequences: 9 frames;
                                 # a door 5 m ahead and 1.5 m aside takes up to 14)
-    servo_max_steps: 300        # control steps per subgoal before imagining the next one
+    servo_max_steps: 150        # control steps per subgoal before imagining the next one
+                                # (5 s at 30 Hz: a warped subgoal is seldom matched within
+                                # eps_phi, and imagining again from nearer corrects sooner)
     controller: rtvs            # the paper's IBVS controller; also ibvs, lm, photometric, cam-axis
     timeout_s: 240              # the whole step; on timeout the mission holds, then lands
 
