@@ -56,9 +56,12 @@ from sitl.world import (
     World,
     _Aabb,
     _add_furniture,
+    _far_shell,
+    _near_shell,
     _place_furniture,
     _random_light,
     _reset,
+    _Rooms,
     _SceneBuilder,
 )
 
@@ -429,11 +432,11 @@ def build_door(seed: int, client_id: int) -> World:
         for lo_ned, hi_ned in bars:
             b.box("window_frame", lo_ned, hi_ned, frame_tex, 1.0)
     _wall_openings(b, (wx0, wx1), (west_y, east_y), ceiling, cuts, door_wall, wall_tile)
-    x0, x1, y0w, y1w = back_x - shell, far_x + shell, west_y - shell, east_y + shell
-    b.box("wall_left", (back_x, y0w, 0.0), (wall_x, west_y, -ceiling), near_wall, wall_tile)
-    b.box("wall_right", (back_x, east_y, 0.0), (wall_x, y1w, -ceiling), near_wall, wall_tile)
-    b.floor((back_x, west_y), (wall_x, east_y), floor_tex, floor_tile)
-    b.box("ceiling", (back_x, west_y, -ceiling - shell), (wall_x, east_y, -ceiling), ceil_tex, 2.5)
+    rooms = _Rooms(
+        back_x, wall_x, far_x, west_y, east_y, ceiling,
+        near_wall, far_wall, floor_tex, ceil_tex, wall_tile, floor_tile, shell,
+    )  # fmt: skip
+    _near_shell(b, rooms)
     for leaf, pieces in leaf_pieces:
         if leaf["room"] == "far":
             for name, c, half in pieces:
@@ -441,12 +444,7 @@ def build_door(seed: int, client_id: int) -> World:
                 b.oriented_box(name, c, half, leaf["yaw_enu"], tex, 1.0)
     for item in furniture["far"]:
         _add_furniture(b, item, furn_tex, counters)
-    b.box("wall_left", (wall_x, y0w, 0.0), (far_x, west_y, -ceiling), far_wall, wall_tile)
-    b.box("wall_right", (wall_x, east_y, 0.0), (far_x, y1w, -ceiling), far_wall, wall_tile)
-    b.box("wall_far", (far_x, y0w, 0.0), (x1, y1w, -ceiling), far_wall, wall_tile)
-    b.floor((wall_x, west_y), (far_x, east_y), floor_tex, floor_tile)
-    b.box("ceiling", (wall_x, west_y, -ceiling - shell), (far_x, east_y, -ceiling), ceil_tex, 2.5)
-    b.box("wall_back", (x0, y0w, 0.0), (back_x, y1w, -ceiling), near_wall, wall_tile)
+    _far_shell(b, rooms)
 
     probe = b.probe()
     light = _random_light(rng)

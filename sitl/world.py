@@ -572,6 +572,72 @@ def _place_furniture(
     return placed
 
 
+@dataclass(frozen=True)
+class _Rooms:
+    """The two rooms' shell (NED): the near room from ``back_x`` to the door wall at
+    ``wall_x``, the far room on to ``far_x``, both between ``west_y`` and ``east_y``;
+    the textures of their walls, floors and ceilings."""
+
+    back_x: float
+    wall_x: float
+    far_x: float
+    west_y: float
+    east_y: float
+    ceiling: float
+    near_wall: int
+    far_wall: int
+    floor: int
+    ceiling_tex: int
+    wall_tile: float
+    floor_tile: float
+    shell: float = 0.2  # outer wall thickness
+
+
+def _near_shell(b: _SceneBuilder, r: _Rooms) -> None:
+    """The near room's side walls, floor and ceiling (after the door wall: front to back)."""
+    y0, y1 = r.west_y - r.shell, r.east_y + r.shell
+    b.box(
+        "wall_left", (r.back_x, y0, 0.0), (r.wall_x, r.west_y, -r.ceiling), r.near_wall, r.wall_tile
+    )
+    b.box(
+        "wall_right",
+        (r.back_x, r.east_y, 0.0),
+        (r.wall_x, y1, -r.ceiling),
+        r.near_wall,
+        r.wall_tile,
+    )
+    b.floor((r.back_x, r.west_y), (r.wall_x, r.east_y), r.floor, r.floor_tile)
+    b.box(
+        "ceiling",
+        (r.back_x, r.west_y, -r.ceiling - r.shell),
+        (r.wall_x, r.east_y, -r.ceiling),
+        r.ceiling_tex,
+        2.5,
+    )
+
+
+def _far_shell(b: _SceneBuilder, r: _Rooms) -> None:
+    """The far room's walls, floor and ceiling, then the near room's back wall (the last
+    seen from the spawn)."""
+    x0, x1, y0, y1 = r.back_x - r.shell, r.far_x + r.shell, r.west_y - r.shell, r.east_y + r.shell
+    b.box(
+        "wall_left", (r.wall_x, y0, 0.0), (r.far_x, r.west_y, -r.ceiling), r.far_wall, r.wall_tile
+    )
+    b.box(
+        "wall_right", (r.wall_x, r.east_y, 0.0), (r.far_x, y1, -r.ceiling), r.far_wall, r.wall_tile
+    )
+    b.box("wall_far", (r.far_x, y0, 0.0), (x1, y1, -r.ceiling), r.far_wall, r.wall_tile)
+    b.floor((r.wall_x, r.west_y), (r.far_x, r.east_y), r.floor, r.floor_tile)
+    b.box(
+        "ceiling",
+        (r.wall_x, r.west_y, -r.ceiling - r.shell),
+        (r.far_x, r.east_y, -r.ceiling),
+        r.ceiling_tex,
+        2.5,
+    )
+    b.box("wall_back", (x0, y0, 0.0), (r.back_x, y1, -r.ceiling), r.near_wall, r.wall_tile)
+
+
 def _add_furniture(
     b: _SceneBuilder, item: dict[str, Any], tex_ids: list[int], counters: dict[str, int]
 ) -> None:
@@ -707,11 +773,11 @@ def build_door_easy(seed: int, client_id: int) -> World:
     b.box("wall", (wx0, west_y, 0.0), (wx1, cut_y0, -ceiling), door_wall, wall_tile)
     b.box("wall", (wx0, cut_y1, 0.0), (wx1, east_y, -ceiling), door_wall, wall_tile)
     b.box("wall", (wx0, cut_y0, -(h + jamb)), (wx1, cut_y1, -ceiling), door_wall, wall_tile)
-    x0, x1, y0, y1 = back_x - shell, far_x + shell, west_y - shell, east_y + shell
-    b.box("wall_left", (back_x, y0, 0.0), (wall_x, west_y, -ceiling), near_wall, wall_tile)
-    b.box("wall_right", (back_x, east_y, 0.0), (wall_x, y1, -ceiling), near_wall, wall_tile)
-    b.floor((back_x, west_y), (wall_x, east_y), floor_tex, floor_tile)
-    b.box("ceiling", (back_x, west_y, -ceiling - shell), (wall_x, east_y, -ceiling), ceil_tex, 2.5)
+    rooms = _Rooms(
+        back_x, wall_x, far_x, west_y, east_y, ceiling,
+        near_wall, far_wall, floor_tex, ceil_tex, wall_tile, floor_tile, shell,
+    )  # fmt: skip
+    _near_shell(b, rooms)
     if leaf is not None:
         b.oriented_box(
             "door_leaf",
@@ -723,12 +789,7 @@ def build_door_easy(seed: int, client_id: int) -> World:
         )
     for item in furniture["far"]:
         _add_furniture(b, item, furn_tex, counters)
-    b.box("wall_left", (wall_x, y0, 0.0), (far_x, west_y, -ceiling), far_wall, wall_tile)
-    b.box("wall_right", (wall_x, east_y, 0.0), (far_x, y1, -ceiling), far_wall, wall_tile)
-    b.box("wall_far", (far_x, y0, 0.0), (x1, y1, -ceiling), far_wall, wall_tile)
-    b.floor((wall_x, west_y), (far_x, east_y), floor_tex, floor_tile)
-    b.box("ceiling", (wall_x, west_y, -ceiling - shell), (far_x, east_y, -ceiling), ceil_tex, 2.5)
-    b.box("wall_back", (x0, y0, 0.0), (back_x, y1, -ceiling), near_wall, wall_tile)
+    _far_shell(b, rooms)
 
     probe = b.probe()  # 5.
     light = _random_light(rng)
