@@ -432,11 +432,11 @@ def build_door(seed: int, client_id: int) -> World:
         for lo_ned, hi_ned in bars:
             b.box("window_frame", lo_ned, hi_ned, frame_tex, 1.0)
     _wall_openings(b, (wx0, wx1), (west_y, east_y), ceiling, cuts, door_wall, wall_tile)
-    rooms = _Rooms(
+    shells = _Rooms(
         back_x, wall_x, far_x, west_y, east_y, ceiling,
         near_wall, far_wall, floor_tex, ceil_tex, wall_tile, floor_tile, shell,
     )  # fmt: skip
-    _near_shell(b, rooms)
+    _near_shell(b, shells)
     for leaf, pieces in leaf_pieces:
         if leaf["room"] == "far":
             for name, c, half in pieces:
@@ -444,7 +444,7 @@ def build_door(seed: int, client_id: int) -> World:
                 b.oriented_box(name, c, half, leaf["yaw_enu"], tex, 1.0)
     for item in furniture["far"]:
         _add_furniture(b, item, furn_tex, counters)
-    _far_shell(b, rooms)
+    _far_shell(b, shells)
 
     probe = b.probe()
     light = _random_light(rng)

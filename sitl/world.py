@@ -773,11 +773,11 @@ def build_door_easy(seed: int, client_id: int) -> World:
     b.box("wall", (wx0, west_y, 0.0), (wx1, cut_y0, -ceiling), door_wall, wall_tile)
     b.box("wall", (wx0, cut_y1, 0.0), (wx1, east_y, -ceiling), door_wall, wall_tile)
     b.box("wall", (wx0, cut_y0, -(h + jamb)), (wx1, cut_y1, -ceiling), door_wall, wall_tile)
-    rooms = _Rooms(
+    shells = _Rooms(
         back_x, wall_x, far_x, west_y, east_y, ceiling,
         near_wall, far_wall, floor_tex, ceil_tex, wall_tile, floor_tile, shell,
     )  # fmt: skip
-    _near_shell(b, rooms)
+    _near_shell(b, shells)
     if leaf is not None:
         b.oriented_box(
             "door_leaf",
@@ -789,7 +789,7 @@ def build_door_easy(seed: int, client_id: int) -> World:
         )
     for item in furniture["far"]:
         _add_furniture(b, item, furn_tex, counters)
-    _far_shell(b, rooms)
+    _far_shell(b, shells)
 
     probe = b.probe()  # 5.
     light = _random_light(rng)
