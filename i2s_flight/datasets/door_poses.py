@@ -97,7 +97,7 @@ def _camera_T(p_cam: np.ndarray, heading: float) -> np.ndarray:
 def render_seed(seed: int, config: DoorPosesConfig, client_id: int) -> dict[str, np.ndarray]:
     """Steps 1-3 for one world seed on an open PyBullet client."""
     from i2s_flight.foresight.oracle import DoorGeometry, camera_heading_elevation, expert_path
-    from i2s_flight.foresight.warp_geometry import warp_target
+    from i2s_flight.foresight.warp_geometry import warp_params_between
     from sitl.camera import CameraRenderer, CameraSpec
     from sitl.world import build_world
 
@@ -141,16 +141,11 @@ def render_seed(seed: int, config: DoorPosesConfig, client_id: int) -> dict[str,
                     break
             else:
                 continue
-            target = warp_target(
-                T,
-                door,
-                world.door.wall_thickness_m,
-                spacing_m=config.spacing_m,
-                standoff_m=config.standoff_m,
-            )
+            # The oracle's answer from T, computed once: the target pose and its numbers.
             T_next = expert_path(
                 T, door, spacing_m=config.spacing_m, standoff_m=config.standoff_m
             ).waypoints[0]
+            target = warp_params_between(T, T_next, door, world.door.wall_thickness_m)
             images.append(renderer.render(T)[0])
             next_images.append(renderer.render(T_next)[0])
             targets.append(target.to_array())

@@ -123,11 +123,21 @@ def warp_target(
     standoff_m: float = 1.0,
 ) -> WarpParams:
     """The training target at a camera pose (module docstring)."""
-    from i2s_flight.foresight.oracle import camera_heading_elevation, expert_path
+    from i2s_flight.foresight.oracle import expert_path
 
     T = np.asarray(T_ned_cam, dtype=np.float64)
-    path = expert_path(T, door, spacing_m=spacing_m, standoff_m=standoff_m)
-    T_next = path.waypoints[0]
+    T_next = expert_path(T, door, spacing_m=spacing_m, standoff_m=standoff_m).waypoints[0]
+    return warp_params_between(T, T_next, door, wall_thickness_m)
+
+
+def warp_params_between(
+    T_ned_cam: np.ndarray, T_next_ned_cam: np.ndarray, door: DoorGeometry, wall_thickness_m: float
+) -> WarpParams:
+    """The six numbers that take the camera at ``T_ned_cam`` to ``T_next_ned_cam``."""
+    from i2s_flight.foresight.oracle import camera_heading_elevation
+
+    T = np.asarray(T_ned_cam, dtype=np.float64)
+    T_next = np.asarray(T_next_ned_cam, dtype=np.float64)
     T_rel = invert_transform(T) @ T_next
     h_cur, _ = camera_heading_elevation(T[:3, :3])
     h_next, _ = camera_heading_elevation(T_next[:3, :3])
