@@ -84,6 +84,13 @@ class RuntimeConfig:
     frame_clock: bool = False
     frame_settle_s: float = 120.0
     telemetry_sync_s: float = 10.0  # wall backstop for a frame's telemetry to arrive (a loaded box)
+    # Plain lockstep: acknowledge the frames a skill reads no faster than the wall clock
+    # either (unread frames always are). The setpoint stream and the watchdog run on the
+    # wall while the autopilot's timers (offboard loss: 1 s) run on sim time; a servo
+    # faster than real time let the sim run 4-15x, a few setpoints per simulated second,
+    # and lossy links then tripped the offboard-loss failsafe (the soak). Off by default:
+    # flights on a clean loopback link keep the speed of lockstep.
+    lockstep_real_time: bool = False
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.setpoint_rate_hz <= 50.0:
@@ -344,6 +351,19 @@ class FlightRuntime(FaultScope):
         """The skill is done with ``frame``; on a frame clock the pump acknowledges it
         once every skill waits again (so this only matters in plain lockstep)."""
         if self.camera is not None and self.frames is None:
+            if self.config.lockstep_real_time and getattr(self.camera, "lockstep", False):
+                self._ack_paced(frame)
+            else:
+                self.camera.done(frame)
+
+    def _ack_paced(self, frame: Frame) -> None:
+        """Acknowledge ``frame`` once the wall clock has caught up with its stamp; the
+        skill goes on at once (the next frame only comes after the acknowledgement)."""
+        assert self.camera is not None
+        delay_s = self._ack_pacer.delay_s(frame.stamp_s, self._wall())
+        if delay_s > 0.0:
+            asyncio.get_running_loop().call_later(delay_s, self.camera.done, frame)
+        else:
             self.camera.done(frame)
 
     def consume_frames(self) -> _Consumer:

@@ -37,7 +37,9 @@ FORESIGHT_TIMEOUT_S = 4.0
 #: A mission that runs longer than this (wall) is cancelled: the soak must move on.
 MISSION_WALL_LIMIT_S = 240.0
 #: What the runtime uses in lockstep (as ``i2s-flight mission``): the invariants read it.
-RUNTIME_CONFIG = RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S)
+#: Every acknowledgement at real time: the autopilot's offboard-loss timer (sim time) then
+#: sees the 20 Hz wall-clock setpoint stream as a real autopilot would.
+RUNTIME_CONFIG = RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S, lockstep_real_time=True)
 
 
 def mission_yaml(

@@ -98,6 +98,12 @@ class DropoutCamera:
     def is_stale(self, max_age_s: float = STALE_AFTER_S) -> bool:
         return not self.age_s() <= max_age_s
 
+    @property
+    def lockstep(self) -> bool:
+        """The backend's: the runtime paces acknowledgements only for a lockstep camera,
+        and hiding it let the simulator run up to 15x the app's wall-clock setpoints."""
+        return bool(getattr(self.inner, "lockstep", False))
+
     def done(self, frame: Frame) -> None:
         self.inner.done(frame)
 

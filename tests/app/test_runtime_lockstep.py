@@ -1,0 +1,90 @@
+"""FlightRuntime against a real lockstep SITL camera: how fast a skill's acknowledgements
+let the simulator run. MAVLink instances 160-161, Zenoh TCP 17830-17831.
+
+A skill that reads every frame and acknowledges it at once (``frame_done``) lets a lockstep
+simulator run as fast as it renders. With ``RuntimeConfig.lockstep_real_time`` the runtime
+holds each acknowledgement until the wall clock has caught up, so the autopilot's sim-time
+timers see the wall-clock setpoint stream at its real rate (what the soak needs).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from types import SimpleNamespace
+
+import pytest
+
+from i2s_flight.camera import CAMERAS
+from i2s_flight.runtime import FlightRuntime, RuntimeConfig
+from i2s_flight.safety import SafetyLimits
+from sitl.camera import CameraSpec
+from sitl.sim import SimConfig, Simulator
+from soak.wrappers import DropoutCamera, FaultSwitch
+
+VEHICLE = "uav6"
+
+
+def _sim(instance: int, port: int) -> Simulator:
+    return Simulator(
+        SimConfig(
+            world="plain",
+            instance=instance,
+            vehicle_name=VEHICLE,
+            lockstep=True,
+            lockstep_timeout_s=2.0,
+            zenoh_endpoint=f"tcp/127.0.0.1:{port}",
+            camera=CameraSpec(name="front", width=32, height=32, rate_hz=20.0),
+        )
+    )
+
+
+async def _sim_speed(instance: int, port: int, real_time: bool, wrap: bool) -> float:
+    """Sim seconds per wall second over 30 frames a skill reads and acknowledges at once."""
+    sim = _sim(instance, port)
+    sim.start()
+    try:
+        cam = CAMERAS.create(
+            "zenoh",
+            vehicle=VEHICLE,
+            camera="front",
+            endpoint=f"tcp/127.0.0.1:{port}",
+            lockstep=True,
+        )
+        camera = DropoutCamera(cam, FaultSwitch()) if wrap else cam
+        autopilot = SimpleNamespace(telemetry=lambda: SimpleNamespace(stamp_s=0.0))
+        rt = FlightRuntime(
+            autopilot,  # type: ignore[arg-type]
+            camera,
+            SafetyLimits(),
+            config=RuntimeConfig(lockstep_real_time=real_time),
+        )
+        loop = asyncio.get_running_loop()
+        stamps, walls = [], []
+        async with camera:
+            with rt.consume_frames():
+                async for frame in camera.frames(timeout_s=5.0):
+                    stamps.append(frame.stamp_s)
+                    walls.append(loop.time())
+                    rt.frame_done(frame)
+                    if len(stamps) == 40:
+                        break
+    finally:
+        sim.stop()
+    assert sim.error is None
+    # The last 30 frames: the simulator has seen the acks and steps on each one.
+    return (stamps[-1] - stamps[-30]) / (walls[-1] - walls[-30])
+
+
+@pytest.mark.timeout(60)
+async def test_a_skills_acknowledgements_run_free_by_default() -> None:
+    speed = await _sim_speed(160, 17830, real_time=False, wrap=False)
+    print(f"free lockstep: {speed:.1f}x")
+    assert speed > 1.5
+
+
+@pytest.mark.timeout(60)
+async def test_lockstep_real_time_holds_the_sim_to_the_wall_via_the_soak_camera() -> None:
+    # Through the soak's drop-out wrapper, which once hid the camera's lockstep flag.
+    speed = await _sim_speed(161, 17831, real_time=True, wrap=True)
+    print(f"paced lockstep: {speed:.2f}x")
+    assert 0.8 < speed < 1.15
