@@ -69,6 +69,7 @@ class WarpForesight:
         *,
         arrive_m: float = 0.2,
         arrive_deg: float = 5.0,
+        step_scale: float = 1.0,
         torch_threads: int | None = 1,
     ) -> None:
         self.model_dir = resolve_model_dir(model_dir)
@@ -90,6 +91,9 @@ class WarpForesight:
         for name, v in (("arrive_m", arrive_m), ("arrive_deg", arrive_deg)):
             if not (math.isfinite(v) and v >= 0):
                 raise ForesightError(f"warp: {name} must be >= 0, got {v!r}")
+        if not (math.isfinite(step_scale) and 0.0 < step_scale <= 1.0):
+            raise ForesightError(f"warp: step_scale must be in (0, 1], got {step_scale!r}")
+        self.step_scale = float(step_scale)
         self.prompts = tuple(config.get("prompts", ()))
         self.size = int(config["size"])
         self.arrive_m, self.arrive_rad = float(arrive_m), math.radians(arrive_deg)
@@ -160,7 +164,10 @@ class WarpForesight:
             y = model(x, torch.tensor([model.prompt_index(prompt)]))
         params = WarpParams.from_array(model.denormalise(y)[0])
         arrived = params.motion_m < self.arrive_m and abs(params.dyaw_rad) < self.arrive_rad
-        out = np.array(rgb, copy=True) if arrived else warp_view(rgb, params, K)
+        if arrived:
+            out = np.array(rgb, copy=True)
+        else:
+            out = warp_view(rgb, params.scaled(self.step_scale), K)
         info = {
             "arrived": bool(arrived),
             "t_m": [round(float(v), 4) for v in params.t_m],

@@ -72,6 +72,15 @@ class WarpParams:
     def motion_m(self) -> float:
         return float(np.linalg.norm(self.t_m))
 
+    def scaled(self, fraction: float) -> WarpParams:
+        """The same move cut to ``fraction`` of its translation and turn (the wall stays)."""
+        return WarpParams(
+            self.t_m * fraction,
+            self.dyaw_rad * fraction,
+            self.wall_heading_rad,
+            self.wall_distance_m,
+        )
+
 
 def _yaw_rotation(dyaw_rad: float) -> np.ndarray:
     """The next camera's rotation in the current one for a heading change (level cameras:

@@ -130,6 +130,26 @@ def test_the_backend_edits_an_unprivileged_frame(tmp_path: Path) -> None:
     assert sub.info["arrived"] or not np.array_equal(sub.rgb, frame.rgb)  # it edited
 
 
+def test_step_scale_cuts_the_move_and_keeps_the_wall(tmp_path: Path) -> None:
+    K = CameraSpec(width=64, height=64).intrinsics.K
+    p = WarpParams(np.array([0.2, -0.05, 0.5]), 0.2, -0.4, 2.5)
+    half = p.scaled(0.5)
+    np.testing.assert_allclose(half.t_m, [0.1, -0.025, 0.25])
+    assert half.dyaw_rad == 0.1 and half.wall_heading_rad == -0.4 and half.wall_distance_m == 2.5
+    # Half the move shifts the view's corners less than the whole move.
+    corners = np.array([[0, 0, 1], [63, 0, 1], [0, 63, 1], [63, 63, 1]], dtype=float).T
+
+    def shift_px(q: WarpParams) -> float:
+        moved = subgoal_homography(q, K) @ corners
+        return float(np.mean(np.linalg.norm(moved[:2] / moved[2] - corners[:2], axis=0)))
+
+    assert 0.0 < shift_px(half) < 0.7 * shift_px(p)
+    model = _tiny_model(tmp_path / "m")
+    for bad in (0.0, 1.5, math.nan):
+        with pytest.raises(ForesightError, match="step_scale"):
+            FORESIGHTS.create("warp", model_dir=str(model), step_scale=bad)
+
+
 def test_a_missing_or_foreign_model_folder_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ForesightError, match="train-foresight --kind warp"):
         FORESIGHTS.create("warp", model_dir=str(tmp_path / "nothing"))
