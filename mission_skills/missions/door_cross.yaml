@@ -39,6 +39,7 @@ foresight:
     model_dir: models/door_cross
     arrive_m: 0.2               # a predicted step shorter than this (and arrive_deg) means
     arrive_deg: 5.0             # "in front of the door": the subgoal is the view itself
+    step_scale: 0.5             # each subgoal is half the predicted move: re-imagined twice as often
 
 # The safety governor's limits (i2s_flight/safety.py). Every setpoint passes the governor;
 # anything left out keeps its default. The mission is refused if a step asks for more
@@ -86,13 +87,12 @@ steps:
     eps_phi: 650                # photometric error sum((I - I*)^2) / (H * W), uint8 RGB;
                                 # 650 as in the authors' PyBullet code (RTVS used 500)
     eps_p: 200                  # MSE between successive subgoals (authors' code: 200)
-    subgoal_budget: 16          # at most this many subgoals (the paper's sequences: 9 frames;
-                                # a door 5 m ahead and 1.5 m aside takes up to 14)
+    subgoal_budget: 28          # at most this many (half steps: a door 5 m ahead, 1.5 m aside, ~26)
     servo_max_steps: 150        # control steps per subgoal before imagining the next one
                                 # (5 s at 30 Hz: a warped subgoal is seldom matched within
                                 # eps_phi, and imagining again from nearer corrects sooner)
     controller: rtvs            # the paper's IBVS controller; also ibvs, lm, photometric, cam-axis
-    timeout_s: 240              # the whole step; on timeout the mission holds, then lands
+    timeout_s: 320              # the whole step; on timeout the mission holds, then lands
 
   # 4. The hard-coded skill: fly straight through the door. 2 m clears the frame and the
   #    drone's own length; 0.5 m/s is slow enough to stop if something goes wrong.

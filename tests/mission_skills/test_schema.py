@@ -55,7 +55,7 @@ def test_shipped_door_cross_validates() -> None:
     assert isinstance(takeoff, Takeoff) and takeoff.alt_m == pytest.approx(1.2)
     assert isinstance(servo, ImagineServo)
     assert servo.prompt == "cross the door"
-    assert servo.eps_phi == 650 and servo.subgoal_budget == 16
+    assert servo.eps_phi == 650 and servo.subgoal_budget == 28
     assert isinstance(fwd, Forward) and (fwd.distance_m, fwd.speed_m_s) == (2.0, 0.5)
     assert isinstance(m.limits, SafetyLimits) and m.limits.max_alt_m == 3.0
     assert m.foresight is not None and m.foresight.backend == "warp"  # the shipped model
