@@ -133,6 +133,7 @@ def invalid(console: Console, e: Exception) -> int:
 def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
     connection = opts.connect or mission.vehicle.connection or SITL_CONNECTION
     try:
+        check_connection(connection, "--connect" if opts.connect else "vehicle.connection")
         _check_names(mission, opts)
         signing = _check_signing(mission, opts)
         _check_deterministic(mission, opts, connection)
@@ -224,6 +225,37 @@ def needs_privileged(mission: Mission, opts: FlyOptions) -> bool:
     name = opts.foresight or (fs.backend if fs else None)
     options = dict(fs.options) if fs and not opts.foresight else {}
     return name == "oracle" or (name == "final-image" and "image" not in options)
+
+
+def check_connection(connection: str, source: str) -> None:
+    """``sitl`` or a connection string the autopilot backends take, and for a serial port an
+    existing character device; else ValueError naming ``source`` (the option or field), the
+    value and the expected form."""
+    import os
+    import stat
+
+    from i2s_flight.autopilot.url import ConnectionUrlError, parse_url
+
+    if connection == SITL_CONNECTION:
+        return
+    try:
+        url = parse_url(connection)
+    except ConnectionUrlError as e:
+        raise ValueError(f"{source} {connection!r}: {e.reason}") from None
+    if url.scheme != "serial":
+        return
+    try:
+        mode = os.stat(url.path).st_mode
+    except OSError as e:
+        raise ValueError(
+            f"{source} {connection!r}: serial port {url.path}: {e.strerror}; expected a "
+            f"device such as serial:///dev/ttyACM0:921600"
+        ) from None
+    if not stat.S_ISCHR(mode):
+        raise ValueError(
+            f"{source} {connection!r}: {url.path} is not a serial device (not a character "
+            f"device); expected e.g. serial:///dev/ttyACM0:921600"
+        )
 
 
 def _check_names(mission: Mission, opts: FlyOptions) -> None:

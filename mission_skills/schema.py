@@ -51,6 +51,7 @@ from pydantic import (
 )
 
 from i2s_flight.autopilot.signing import looks_like_key
+from i2s_flight.autopilot.url import ConnectionUrlError, parse_url
 from i2s_flight.frames import CameraMount
 from i2s_flight.safety import SafetyLimits, SafetyLimitsError
 from i2s_flight.types import Intrinsics
@@ -67,8 +68,6 @@ PosFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
 PosInt = Annotated[int, Field(gt=0)]
 Name = Annotated[str, Field(min_length=1, pattern=r"^\S+$")]
-
-_CONNECTION_RE = re.compile(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$")
 
 
 class MissionError(ValueError):
@@ -168,11 +167,14 @@ class VehicleConfig(_Model):
     @field_validator("connection")
     @classmethod
     def _connection_url(cls, v: str | None) -> str | None:
-        if v is not None and v != "sitl" and not _CONNECTION_RE.match(v):
+        if v is None or v == "sitl":
+            return v
+        try:  # the parser the autopilot backends use: the same forms, the same messages
+            parse_url(v)
+        except ConnectionUrlError as e:
             raise ValueError(
-                "expected 'sitl' or scheme://address with scheme udpin, udpout, tcpin, tcpout or "
-                f"serial (e.g. udpin://0.0.0.0:14540), got {v!r}"
-            )
+                f"expected 'sitl' or scheme://address; got {v!r}: {e.reason}"
+            ) from None
         return v
 
 

@@ -12,7 +12,9 @@ connection string                           meaning                             
 ``serial:///dev/ttyACM0:921600``            serial port and baud (57600 if none) ``/dev/ttyACM0`` + baud
 ==========================================  ===================================  ======================
 
-Plain ``udp://`` is deprecated in MAVSDK and rejected here with the replacement it meant.
+Plain ``udp://`` is deprecated in MAVSDK and rejected here with the replacement it meant;
+so is a pymavlink form (``tcp:127.0.0.1:5760``, as MAVProxy and ArduPilot's docs write it):
+the error quotes the MAVSDK spelling (``tcpout://127.0.0.1:5760``) rather than guess.
 """
 
 from __future__ import annotations
@@ -31,15 +33,41 @@ _NETWORK_SCHEMES: dict[str, Scheme] = {
     "tcpout": "tcpout",
     "tcpin": "tcpin",
 }
+SCHEMES = (*_NETWORK_SCHEMES, "serial")
+"""Every scheme :func:`parse_url` accepts (``tcp`` is ``tcpout``), for error messages."""
 _EXAMPLES = (
-    "udpin://0.0.0.0:14540, udpout://host:14540, tcp://host:5760, tcpin://0.0.0.0:5760, "
+    "udpin://0.0.0.0:14540, udpout://host:14540, tcpout://host:5760, tcpin://0.0.0.0:5760, "
     "serial:///dev/ttyACM0:921600"
 )
+EXPECTED = f"scheme://address with scheme {', '.join(SCHEMES)} (e.g. {_EXAMPLES})"
+"""What a connection string looks like, for the error messages of the callers."""
+# pymavlink's prefixes (MAVProxy and ArduPilot docs spell URLs so) -> the scheme they mean:
+# ``udp:`` and a bare ``host:port`` listen, ``tcp:`` connects out.
+_PYMAVLINK_PREFIXES: dict[str, Scheme] = {
+    "udp": "udpin",
+    "udpin": "udpin",
+    "udpout": "udpout",
+    "udpbcast": "udpout",
+    "tcp": "tcpout",
+    "tcpout": "tcpout",
+    "tcpin": "tcpin",
+}
 _HOST_RE = re.compile(r"^[A-Za-z0-9._\-]+$")
 
 
 class ConnectionUrlError(ValueError):
-    """A connection string that cannot be used; the message quotes it and says what was expected."""
+    """A connection string that cannot be used; the message quotes it and says what was expected.
+
+    ``url`` is the string and ``reason`` the message without the leading
+    ``connection string URL:``, for callers that name the option it came from."""
+
+    def __init__(self, url: object, reason: str) -> None:
+        super().__init__(f"connection string {url!r}: {reason}")
+        self.url = url
+        self.reason = reason
+
+    def __reduce__(self) -> tuple[type[ConnectionUrlError], tuple[object, str]]:
+        return type(self), (self.url, self.reason)  # picklable (worker processes)
 
 
 @dataclass(frozen=True)
@@ -81,52 +109,60 @@ def parse_url(url: str | ConnectionUrl) -> ConnectionUrl:
     if isinstance(url, ConnectionUrl):
         return url
     if not isinstance(url, str) or not url.strip():
-        raise ConnectionUrlError(f"connection string: expected e.g. {_EXAMPLES}; got {url!r}")
+        raise ConnectionUrlError(url, f"expected {EXPECTED}")
     text = url.strip()
     scheme, sep, rest = text.partition("://")
     if not sep:
-        hint = ""
-        if re.match(r"^(udpin|udpout|udp|tcp|tcpin|tcpout):", text):
-            hint = f" (pymavlink style; write {scheme.split(':')[0]}://...)"
-        raise ConnectionUrlError(
-            f"connection string {url!r}: missing '://'{hint}; expected e.g. {_EXAMPLES}"
-        )
+        raise ConnectionUrlError(url, _missing_scheme_separator(text))
     scheme = scheme.lower()
     if scheme == "udp":
         raise ConnectionUrlError(
-            f"connection string {url!r}: plain udp:// is deprecated and ambiguous; use "
-            f"udpin://0.0.0.0:PORT to listen (PX4 SITL talks first) or udpout://HOST:PORT to send"
+            url,
+            "plain udp:// is deprecated and ambiguous; write udpin://0.0.0.0:PORT to listen "
+            "(PX4 SITL talks first) or udpout://HOST:PORT to send",
         )
     if scheme in ("serial", "serial_flowcontrol"):
         return _parse_serial(url, rest)
     if scheme not in _NETWORK_SCHEMES:
-        raise ConnectionUrlError(
-            f"connection string {url!r}: unknown scheme {scheme!r}; expected one of "
-            f"udpin, udpout, tcp, tcpout, tcpin, serial (e.g. {_EXAMPLES})"
-        )
+        raise ConnectionUrlError(url, f"unknown scheme {scheme!r}; expected {EXPECTED}")
     host, colon, port_text = rest.rpartition(":")
     if not colon:
-        raise ConnectionUrlError(
-            f"connection string {url!r}: expected {scheme}://HOST:PORT, got no ':PORT'"
-        )
+        raise ConnectionUrlError(url, f"expected {scheme}://HOST:PORT, got no ':PORT'")
     if not host:
         raise ConnectionUrlError(
-            f"connection string {url!r}: expected {scheme}://HOST:PORT with a host "
-            f"(0.0.0.0 to listen on every interface), got an empty host"
+            url,
+            f"expected {scheme}://HOST:PORT with a host (0.0.0.0 to listen on every "
+            f"interface), got an empty host",
         )
     if not _HOST_RE.match(host):
-        raise ConnectionUrlError(
-            f"connection string {url!r}: host {host!r} is not a hostname or IPv4 address"
-        )
+        raise ConnectionUrlError(url, f"host {host!r} is not a hostname or IPv4 address")
     return ConnectionUrl(_NETWORK_SCHEMES[scheme], host=host, port=_port(url, port_text))
+
+
+def _missing_scheme_separator(text: str) -> str:
+    """The reason for a string without ``://``, with the spelling it meant where that is
+    clear: pymavlink's ``tcp:HOST:PORT`` is ``tcpout://HOST:PORT``, a bare ``HOST:PORT``
+    listens (``udpin://``) or sends (``udpout://``)."""
+    prefix, _, rest = text.partition(":")
+    meant = _PYMAVLINK_PREFIXES.get(prefix.lower())
+    if meant is not None and rest:
+        return f"missing '://' (pymavlink style); write {meant}://{rest}"
+    if re.match(r"^[A-Za-z0-9._\-]+:\d+$", text):
+        return (
+            f"missing the scheme; write udpin://{text} to listen (the autopilot talks first) "
+            f"or udpout://{text} to send"
+        )
+    if text.startswith("/"):
+        return f"missing the scheme; write serial://{text} for a serial port"
+    return f"missing '://'; expected {EXPECTED}"
 
 
 def _port(url: str, text: str) -> int:
     if not text.isdigit():
-        raise ConnectionUrlError(f"connection string {url!r}: port {text!r} is not a number")
+        raise ConnectionUrlError(url, f"port {text!r} is not a number")
     port = int(text)
     if not 1 <= port <= 65535:
-        raise ConnectionUrlError(f"connection string {url!r}: port {port} outside 1..65535")
+        raise ConnectionUrlError(url, f"port {port} outside 1..65535")
     return port
 
 
@@ -138,12 +174,11 @@ def _parse_serial(url: str, rest: str) -> ConnectionUrl:
     if colon and tail.isdigit():
         path, baud = head, int(tail)
     elif colon and not tail:
-        raise ConnectionUrlError(f"connection string {url!r}: empty baud rate after the last ':'")
+        raise ConnectionUrlError(url, "empty baud rate after the last ':'")
     if not path:
         raise ConnectionUrlError(
-            f"connection string {url!r}: expected serial:///dev/ttyACM0:921600 (a device path), "
-            f"got an empty path"
+            url, "expected serial:///dev/ttyACM0:921600 (a device path), got an empty path"
         )
     if baud <= 0:
-        raise ConnectionUrlError(f"connection string {url!r}: baud rate must be > 0, got {baud}")
+        raise ConnectionUrlError(url, f"baud rate must be > 0, got {baud}")
     return ConnectionUrl("serial", path=path, baud=baud)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pickle
+
 import pytest
 
 from i2s_flight.autopilot import AUTOPILOTS, ConnectionUrlError, open_autopilot, parse_url
@@ -53,10 +55,13 @@ def test_good_urls(url: str, mavsdk: str, pymavlink: tuple[str, int], listens: b
 @pytest.mark.parametrize(
     ("url", "says"),
     [
-        ("", "expected e.g."),
+        ("", "expected scheme://address with scheme udpin, udpout, tcp, tcpout, tcpin, serial"),
         ("udp://:14540", "deprecated"),
-        ("udpin:0.0.0.0:14540", "pymavlink style"),
-        ("localhost:14540", "missing '://'"),
+        ("udpin:0.0.0.0:14540", "pymavlink style); write udpin://0.0.0.0:14540"),
+        ("tcp:127.0.0.1:5760", "pymavlink style); write tcpout://127.0.0.1:5760"),
+        ("udp:0.0.0.0:14550", "pymavlink style); write udpin://0.0.0.0:14550"),
+        ("localhost:14540", "write udpin://localhost:14540 to listen"),
+        ("/dev/ttyACM0", "write serial:///dev/ttyACM0 for a serial port"),
         ("http://host:80", "unknown scheme 'http'"),
         ("udpin://0.0.0.0", "no ':PORT'"),
         ("udpin://:14540", "empty host"),
@@ -74,7 +79,10 @@ def test_bad_urls_name_the_problem(url: str, says: str) -> None:
     with pytest.raises(ConnectionUrlError) as info:
         parse_url(url)
     assert says in str(info.value)
+    assert str(info.value) == f"connection string {url!r}: {info.value.reason}"
     assert isinstance(info.value, ValueError)
+    again = pickle.loads(pickle.dumps(info.value))  # crosses to worker processes intact
+    assert str(again) == str(info.value) and again.reason == info.value.reason
 
 
 def test_open_autopilot_validates_before_any_io() -> None:

@@ -1,0 +1,138 @@
+"""What a new user types wrong, run as they would run it (the ``i2s-flight`` console script
+in a child process): exit 2, one line on stderr naming the option, the value and the
+expected form, no traceback, nothing created.
+
+Nothing here opens a MAVLink socket: every case is refused before the run folder is made.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from i2s_flight.autopilot.url import SCHEMES, parse_url
+
+MISSION = """\
+name: cli_errors
+{vehicle}foresight: {{backend: oracle}}
+camera: {{width: 64, height: 64}}
+steps:
+  - skill: takeoff
+    alt_m: 1.0
+  - skill: land
+"""
+
+
+def i2s_flight(*args: str, cwd: Path, env: dict[str, str] | None = None) -> tuple[int, str]:
+    """Run the console script (as installed by ``pip install -e .``); (exit code, stderr)."""
+    script = Path(sys.executable).with_name("i2s-flight")
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "i2s_flight.cli"]
+    proc = subprocess.run(
+        [*cmd, *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=cwd,
+        env={**os.environ, "COLUMNS": "80", **(env or {})},
+    )
+    return proc.returncode, proc.stderr
+
+
+def one_line(stderr: str) -> str:
+    """The single line the error must be, with no traceback around it."""
+    assert "Traceback" not in stderr, stderr
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, stderr
+    return lines[0]
+
+
+def mission_file(tmp_path: Path, connection: str | None = None) -> Path:
+    vehicle = "" if connection is None else f"vehicle: {{connection: '{connection}'}}\n"
+    path = tmp_path / "m.yaml"
+    path.write_text(MISSION.format(vehicle=vehicle))
+    return path
+
+
+# --connect value -> what the line must say after "--connect 'VALUE': "
+BAD_CONNECT = {
+    "foo://bar": "unknown scheme 'foo'; expected scheme://address with scheme udpin, udpout, "
+    "tcp, tcpout, tcpin, serial (e.g. udpin://0.0.0.0:14540",
+    "127.0.0.1:14540": "missing the scheme; write udpin://127.0.0.1:14540 to listen (the "
+    "autopilot talks first) or udpout://127.0.0.1:14540 to send",
+    "udpin:0.0.0.0:14540": "missing '://' (pymavlink style); write udpin://0.0.0.0:14540",
+    # pymavlink's (MAVProxy's, ArduPilot's docs') spelling of a TCP client
+    "tcp:127.0.0.1:5760": "missing '://' (pymavlink style); write tcpout://127.0.0.1:5760",
+    "udp://:14540": "plain udp:// is deprecated and ambiguous; write udpin://0.0.0.0:PORT",
+    "udpin://0.0.0.0": "expected udpin://HOST:PORT, got no ':PORT'",
+    "udpout://127.0.0.1:70000": "port 70000 outside 1..65535",
+    "udpout://127.0.0.1:0": "port 0 outside 1..65535",
+    "tcpout://127.0.0.1:port": "port 'port' is not a number",
+    "serial:///dev/no-such-tty:57600": "serial port /dev/no-such-tty: No such file or directory; "
+    "expected a device such as serial:///dev/ttyACM0:921600",
+}
+
+
+@pytest.mark.parametrize("value", list(BAD_CONNECT))
+def test_a_bad_connect_value_is_one_line_exit_2_and_no_run_folder(
+    tmp_path: Path, value: str
+) -> None:
+    code, stderr = i2s_flight(
+        "mission", str(mission_file(tmp_path)), "--connect", value, "--no-live", cwd=tmp_path
+    )
+    line = one_line(stderr)
+    assert code == 2, stderr
+    assert line.startswith(f"invalid mission or option: --connect {value!r}: {BAD_CONNECT[value]}")
+    assert not (tmp_path / "runs").exists()  # refused before the run folder is made
+    assert list(tmp_path.iterdir()) == [tmp_path / "m.yaml"]
+
+
+def test_a_serial_path_that_is_not_a_device_is_refused(tmp_path: Path) -> None:
+    not_a_device = tmp_path / "ttyFAKE"
+    not_a_device.write_text("")
+    value = f"serial://{not_a_device}:921600"
+    code, stderr = i2s_flight(
+        "mission", str(mission_file(tmp_path)), "--connect", value, "--no-live", cwd=tmp_path
+    )
+    assert code == 2, stderr
+    assert one_line(stderr) == (
+        f"invalid mission or option: --connect {value!r}: {not_a_device} is not a serial "
+        f"device (not a character device); expected e.g. serial:///dev/ttyACM0:921600"
+    )
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_bad_yaml_connection_names_the_same_schemes_the_parser_takes(tmp_path: Path) -> None:
+    path = mission_file(tmp_path, connection="foo://bar")
+    code, stderr = i2s_flight("mission", str(path), "--no-live", cwd=tmp_path)
+    assert code == 2, stderr
+    assert "Traceback" not in stderr
+    text = re.sub(r"\s+", " ", stderr)
+    assert (
+        f"{path}:2: vehicle.connection: expected 'sitl' or scheme://address; got 'foo://bar'"
+        in (text)
+    ), text
+    listed = re.search(r"with scheme ([a-z, ]+) \(e\.g\.", text)
+    assert listed, text
+    schemes = listed.group(1).split(", ")
+    assert schemes == list(SCHEMES)
+    for scheme in schemes:  # each one named is one the parser (and so the CLI) accepts
+        parse_url(f"{scheme}://127.0.0.1:5760" if scheme != "serial" else "serial:///dev/ttyS0")
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_yaml_serial_port_that_is_not_there_is_refused_before_the_run_folder(
+    tmp_path: Path,
+) -> None:
+    path = mission_file(tmp_path, connection="serial:///dev/no-such-tty:921600")
+    code, stderr = i2s_flight("mission", str(path), "--no-live", cwd=tmp_path)
+    assert code == 2, stderr
+    assert one_line(stderr).startswith(
+        "invalid mission or option: vehicle.connection 'serial:///dev/no-such-tty:921600': "
+        "serial port /dev/no-such-tty: No such file or directory"
+    )
+    assert not (tmp_path / "runs").exists()
