@@ -6,7 +6,7 @@ from __future__ import annotations
 import logging
 from enum import Enum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -803,6 +803,10 @@ _add_eval()
 def main(argv: list[str] | None = None) -> None:
     """The ``i2s-flight`` entry point: run the command, then exit hard.
 
+    A usage error (an unknown option, a value of the wrong type) is one line on stderr
+    naming the command, the option and the value, exit 2, instead of click's boxed
+    usage panel.
+
     Zenoh's Python binding can leave non-daemon callback threads behind after its session
     is closed, and the interpreter's shutdown waits for them forever: a simulator or agent
     whose parent is gone would linger. So once the command has finished (its own cleanup
@@ -812,9 +816,24 @@ def main(argv: list[str] | None = None) -> None:
     import os
     import sys
 
+    usage_error, click_exception = _click_errors()
+    args = sys.argv[1:] if argv is None else list(argv)
     try:
-        app(argv)
-        code = 0
+        rv = app(args, prog_name="i2s-flight", standalone_mode=False)
+        code = rv if isinstance(rv, int) else 0  # typer.Exit(n) comes back as n
+    except usage_error as e:
+        if type(e).__name__ == "NoArgsIsHelpError":  # `i2s-flight` alone: the help
+            if e.format_message().strip():  # (rich printed it already)
+                e.show()
+        else:
+            print(usage_error_line(e, args), file=sys.stderr)
+        code = e.exit_code
+    except click_exception as e:
+        e.show()
+        code = e.exit_code
+    except typer.Abort:
+        print("Aborted!", file=sys.stderr)
+        code = 1
     except SystemExit as e:
         if e.code is None or isinstance(e.code, int):
             code = e.code or 0
@@ -825,6 +844,36 @@ def main(argv: list[str] | None = None) -> None:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+def usage_error_line(e: Any, args: list[str]) -> str:
+    """``i2s-flight mission: Invalid value for '--seed': ... (got 'abc'); see ... --help``:
+    the value quoted from the command line when the message does not already say it."""
+    command = e.ctx.command_path if e.ctx is not None else "i2s-flight"
+    message = " ".join(e.format_message().split()).rstrip(".")
+    param = getattr(e, "param", None)
+    if getattr(param, "param_type_name", None) == "option":
+        given = _given(args, param.opts + param.secondary_opts)
+        if given is not None and repr(given) not in message:
+            message = f"{message} (got {given!r})"
+    return f"{command}: {message}; see {command} --help"
+
+
+def _click_errors() -> tuple[Any, Any]:
+    """The UsageError and ClickException classes typer raises (click's, or from typer 0.26
+    on its vendored copy of click), found from the public ``typer.BadParameter``."""
+    bases = {cls.__name__: cls for cls in typer.BadParameter.__mro__}
+    return bases["UsageError"], bases["ClickException"]
+
+
+def _given(args: list[str], opts: list[str]) -> str | None:
+    """The last value given on the command line for an option spelt as any of ``opts``."""
+    value = None
+    for i, arg in enumerate(args):
+        name, eq, text = arg.partition("=")
+        if name in opts:
+            value = text if eq else (args[i + 1] if i + 1 < len(args) else None)
+    return value
 
 
 if __name__ == "__main__":

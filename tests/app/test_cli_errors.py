@@ -136,3 +136,46 @@ def test_a_yaml_serial_port_that_is_not_there_is_refused_before_the_run_folder(
         "serial port /dev/no-such-tty: No such file or directory"
     )
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "line"),
+    [
+        (
+            ["--seed", "abc"],
+            "i2s-flight mission: Invalid value for '--seed': Input should be a valid integer, "
+            "unable to parse string as an integer (got 'abc'); see i2s-flight mission --help",
+        ),
+        (
+            ["--sitl-autopilot=inav"],
+            "i2s-flight mission: Invalid value for '--sitl-autopilot': Value error, 'inav' is not "
+            "one of 'px4', 'ardupilot'; see i2s-flight mission --help",
+        ),
+        (
+            ["--world", "moon"],
+            "invalid mission or option: --world: unknown 'moon'; known: door, door-easy",
+        ),
+    ],
+)
+def test_a_bad_option_value_is_one_line_naming_option_and_value(
+    tmp_path: Path, args: list[str], line: str
+) -> None:
+    code, stderr = i2s_flight("mission", str(mission_file(tmp_path)), *args, cwd=tmp_path)
+    assert code == 2, stderr
+    assert one_line(stderr) == line
+    assert not (tmp_path / "runs").exists()
+
+
+def test_an_unknown_option_and_command_are_one_line(tmp_path: Path) -> None:
+    code, stderr = i2s_flight("mission", str(mission_file(tmp_path)), "--bogus", cwd=tmp_path)
+    assert code == 2 and one_line(stderr).startswith(
+        "i2s-flight mission: No such option: --bogus"
+    ), stderr
+    code, stderr = i2s_flight("missio", cwd=tmp_path)
+    assert code == 2 and one_line(stderr) == (
+        "i2s-flight: No such command 'missio'. Did you mean 'mission'?; see i2s-flight --help"
+    ), stderr
+    # The control: a good command line still runs (help on stdout, exit 0).
+    script = Path(sys.executable).with_name("i2s-flight")
+    proc = subprocess.run([str(script), "mission", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "--connect" in proc.stdout, proc.stderr
