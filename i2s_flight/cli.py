@@ -4,6 +4,7 @@ companion computer without PyBullet, torch or diffusers can still fly."""
 from __future__ import annotations
 
 import logging
+import re
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
@@ -565,11 +566,8 @@ def _train_warp(
     seed: int,
     max_minutes: float | None,
 ) -> None:
-    try:
-        from i2s_flight.foresight.warp_train import WarpTrainConfig, train_warp
-    except ModuleNotFoundError as e:
-        typer.echo(f"train-foresight: {e.name} is missing; pip install 'i2s-flight[ml]'", err=True)
-        raise typer.Exit(2) from None
+    from i2s_flight.foresight.warp_train import WarpTrainConfig, train_warp
+
     defaults = WarpTrainConfig()
     cfg = WarpTrainConfig(
         steps=steps or defaults.steps,
@@ -834,6 +832,12 @@ def main(argv: list[str] | None = None) -> None:
     except typer.Abort:
         print("Aborted!", file=sys.stderr)
         code = 1
+    except ModuleNotFoundError as e:  # an optional extra's package: say which extra
+        line = missing_extra_line(e, _command_path(args))
+        if line is None:
+            raise
+        print(line, file=sys.stderr)
+        code = 2
     except SystemExit as e:
         if e.code is None or isinstance(e.code, int):
             code = e.code or 0
@@ -857,6 +861,62 @@ def usage_error_line(e: Any, args: list[str]) -> str:
         if given is not None and repr(given) not in message:
             message = f"{message} (got {given!r})"
     return f"{command}: {message}; see {command} --help"
+
+
+# Import names whose distribution is spelt otherwise (the rest: the same name).
+_DISTRIBUTIONS = {"xarm": "xarm-python-sdk"}
+
+
+def missing_extra_line(e: ModuleNotFoundError, command: str) -> str | None:
+    """``i2s-flight train-foresight: diffusers is not installed; it comes with the ml extra:
+    pip install -e '.[ml]'``, from the extras the installed i2s-flight declares (its
+    pyproject); None when the module belongs to no extra."""
+    from importlib import metadata
+
+    module = (e.name or "").split(".")[0]
+    dist = _DISTRIBUTIONS.get(module, module)
+    try:
+        requires = metadata.requires("i2s-flight") or []
+    except metadata.PackageNotFoundError:
+        return None
+    extras = []
+    for req in requires:
+        name = re.match(r"^[A-Za-z0-9._-]+", req)
+        extra = re.search(r"extra\s*==\s*[\"']([^\"']+)[\"']", req)
+        if name and extra and _normal(name.group(0)) == _normal(dist):
+            extras.append(extra.group(1))
+    if not extras:
+        return None
+    extra = next((x for x in extras if x != "dev"), extras[0])
+    # pip would pull torch's default (CUDA, several GB) build for an extra that needs it.
+    needs_torch = any(
+        _normal(req) == "torch" and re.search(rf"extra\s*==\s*[\"']{extra}[\"']", req)
+        for req in requires
+    )
+    torch = " (torch first, the CPU or CUDA build you want: see the README)" if needs_torch else ""
+    return (
+        f"{command}: {module} is not installed; it comes with the {extra} extra: "
+        f"pip install -e '.[{extra}]'{torch}"
+    )
+
+
+def _normal(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", re.split(r"[<>=!~;\[ ]", name, maxsplit=1)[0]).lower()
+
+
+def _command_path(args: list[str]) -> str:
+    """``i2s-flight dataset door`` from the command line (options skipped)."""
+    command = typer.main.get_command(app)
+    path = ["i2s-flight"]
+    for arg in args:
+        if arg.startswith("-"):
+            continue
+        sub = getattr(command, "commands", {}).get(arg)
+        if sub is None:
+            break
+        path.append(arg)
+        command = sub
+    return " ".join(path)
 
 
 def _click_errors() -> tuple[Any, Any]:

@@ -179,3 +179,79 @@ def test_an_unknown_option_and_command_are_one_line(tmp_path: Path) -> None:
     script = Path(sys.executable).with_name("i2s-flight")
     proc = subprocess.run([str(script), "mission", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "--connect" in proc.stdout, proc.stderr
+
+
+# --- a missing optional extra ------------------------------------------------------------
+# The package is made absent the way Python spells it (None in sys.modules: its import
+# raises ModuleNotFoundError, as when it is not installed); the CLI then runs as usual.
+WITHOUT = (
+    "import sys; sys.modules[{module!r}] = None; from i2s_flight.cli import main; main({argv!r})"
+)
+
+
+def without(module: str, argv: list[str], cwd: Path) -> tuple[int, str]:
+    proc = subprocess.run(
+        [sys.executable, "-c", WITHOUT.format(module=module, argv=argv)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=cwd,
+    )
+    return proc.returncode, proc.stderr
+
+
+@pytest.fixture(scope="module")
+def tiny_door_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("data") / "door"
+    code, stderr = i2s_flight(
+        "dataset", "door", "--out", str(out), "--episodes", "1", "--frames", "2", "--size", "32",
+        cwd=out.parent,
+    )  # fmt: skip
+    assert code == 0, stderr
+    return out
+
+
+def test_train_foresight_without_diffusers_names_the_ml_extra(
+    tmp_path: Path, tiny_door_dataset: Path
+) -> None:
+    argv = ["train-foresight", "--data", str(tiny_door_dataset), "--out", str(tmp_path / "o")]
+    code, stderr = without("diffusers", [*argv, "--steps", "1", "--size", "32"], tmp_path)
+    assert code == 2, stderr
+    assert one_line_after_logs(stderr) == (
+        "i2s-flight train-foresight: diffusers is not installed; it comes with the ml extra: "
+        "pip install -e '.[ml]' (torch first, the CPU or CUDA build you want: see the README)"
+    )
+
+
+@pytest.mark.parametrize(
+    ("module", "argv", "line"),
+    [
+        (
+            "torch",
+            ["train-foresight", "--kind", "warp", "--data", "d", "--out", "o"],
+            "i2s-flight train-foresight: torch is not installed; it comes with the ml extra: "
+            "pip install -e '.[ml]' (torch first, the CPU or CUDA build you want: see the README)",
+        ),
+        (
+            "pybullet",
+            ["sitl", "--instance", "160"],
+            "i2s-flight sitl: pybullet is not installed; it comes with the sim extra: "
+            "pip install -e '.[sim]'",
+        ),
+    ],
+)
+def test_a_missing_extra_is_one_line_naming_it(
+    tmp_path: Path, module: str, argv: list[str], line: str
+) -> None:
+    code, stderr = without(module, argv, tmp_path)
+    assert code == 2, stderr
+    assert one_line_after_logs(stderr) == line
+
+
+def one_line_after_logs(stderr: str) -> str:
+    """The error line, past the INFO lines of the steps that ran before it."""
+    assert "Traceback" not in stderr, stderr
+    lines = [ln for ln in stderr.splitlines() if ln.strip() and " INFO " not in ln]
+    lines = [ln for ln in lines if not ln.startswith("pybullet build time")]
+    assert len(lines) == 1, stderr
+    return lines[0]
