@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import signal
@@ -33,6 +34,8 @@ def run_sitl(
     allow_setup_signing: bool = False,
     privileged: bool = True,
 ) -> int:
+    import zenoh
+
     from i2s_flight.autopilot.signing import resolve_key
     from i2s_flight.frames import CameraMount
     from sitl.camera import CameraSpec
@@ -67,8 +70,21 @@ def run_sitl(
         sim.endpoint.configure_signing(
             key, allow_setup_signing=allow_setup_signing, key_store=mavlink_key_file
         )
-    except (ValueError, KeyError, OSError) as e:
-        console.print(f"[red]sitl: {e}[/red]")
+    except OSError as e:
+        if e.errno == errno.EADDRINUSE:
+            e = OSError(e.errno, busy_message(e.strerror or str(e), instance))
+        console.print(f"sitl: {e.strerror or e}", style="red", markup=False, soft_wrap=True)
+        return 2
+    except (ValueError, KeyError) as e:
+        console.print(f"sitl: {e}", style="red", markup=False, soft_wrap=True)
+        return 2
+    except zenoh.ZError as e:  # the endpoint could not be listened on
+        console.print(
+            f"sitl: {zenoh_message(str(e), zenoh_endpoint)}",
+            style="red",
+            markup=False,
+            soft_wrap=True,
+        )
         return 2
     p = sim.ports
     console.print(
@@ -111,6 +127,50 @@ def run_sitl(
         signal.signal(signal.SIGINT, previous)
     console.print("sitl: stopped cleanly")
     return 0
+
+
+def busy_message(what: str, instance: int) -> str:
+    """``MAVLink api link: cannot bind UDP 127.0.0.1:14580: Address already in use;
+    instance 0 is taken (...): pick another with --instance N, e.g. --instance 1``."""
+    free = next_free_instance(instance + 1)
+    pick = f"e.g. --instance {free}" if free is not None else "none in 1..999 is free"
+    return (
+        f"{what}; instance {instance} is taken (another SITL or PX4 SITL running?): pick "
+        f"another with --instance N (it offsets every MAVLink port), {pick}"
+    )
+
+
+def zenoh_message(error: str, endpoint: str | None) -> str:
+    """Zenoh's listener error (a multi-clause Rust message) as what to do about it. The
+    words "Address already in use" stay: the embedded SITL's parent retries on them."""
+    if "Address already in use" in error:
+        return (
+            f"Zenoh endpoint {endpoint}: Address already in use (another SITL running?); pick "
+            f"another with --zenoh tcp/127.0.0.1:PORT, or --zenoh none for MAVLink only"
+        )
+    return f"Zenoh endpoint {endpoint}: {error.split(' at /')[0]}"
+
+
+def next_free_instance(start: int, stop: int = 1000) -> int | None:
+    """The first instance from ``start`` whose four UDP ports (both ends of both links)
+    are free, or None."""
+    import socket
+
+    from sitl.mavlink_px4 import MavlinkPorts
+
+    def free(port: int) -> bool:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("0.0.0.0", port))
+            except OSError:
+                return False
+        return True
+
+    for n in range(max(start, 1), stop):
+        p = MavlinkPorts.for_instance(n)
+        if all(free(port) for port in (p.api_local, p.api_remote, p.gcs_local, p.gcs_remote)):
+            return n
+    return None
 
 
 def process_alive(pid: int) -> bool:
