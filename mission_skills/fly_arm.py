@@ -39,7 +39,7 @@ from mission_skills.fly import (
     foresight_timeout_s,
     invalid,
 )
-from mission_skills.schema_arm import SIM_CONNECTION, ArmMission
+from mission_skills.schema_arm import SIM_CONNECTION, ArmMission, agent_connection_problem
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +52,8 @@ def fly_arm(mission: ArmMission, opts: FlyOptions, console: Console) -> int:
     connection = opts.connect or mission.robot.connection
     task = opts.task or mission.robot.task
     try:
+        if opts.connect is not None and (problem := agent_connection_problem(opts.connect)):
+            raise ValueError(f"--connect {opts.connect!r}: {problem}")
         check_servo_names(mission, opts)
         if connection == SIM_CONNECTION and task is None:
             raise ValueError("robot.connection: sim needs a task (robot.task or --task)")

@@ -46,6 +46,23 @@ RobotName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]+$")]
 TaskName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]+$")]
 
 
+def agent_connection_problem(connection: str) -> str | None:
+    """What is wrong with an arm mission's connection (``robot.connection`` or
+    ``--connect``), or None: ``sim`` or a Zenoh endpoint ``tcp/HOST:PORT``, ``tls/HOST:PORT``."""
+    expected = (
+        "expected 'sim' (start the simulated agent) or the agent's Zenoh endpoint "
+        "tcp/HOST:PORT or tls/HOST:PORT (e.g. tcp/127.0.0.1:7447)"
+    )
+    if connection == SIM_CONNECTION:
+        return None
+    if not _TCP_RE.match(connection):
+        return expected
+    port = int(connection.rsplit(":", 1)[1])
+    if not 1 <= port <= 65535:
+        return f"port {port} outside 1..65535; {expected}"
+    return None
+
+
 class RobotConfig(_Model):
     """The arm agent: which robot, where, which simulated task, which clock."""
 
@@ -78,11 +95,9 @@ class RobotConfig(_Model):
     @field_validator("connection")
     @classmethod
     def _connection(cls, v: str) -> str:
-        if v != SIM_CONNECTION and not _TCP_RE.match(v):
-            raise ValueError(
-                "expected 'sim' (start the simulated agent) or the agent's Zenoh endpoint "
-                f"tcp/HOST:PORT or tls/HOST:PORT (e.g. tcp/127.0.0.1:7447), got {v!r}"
-            )
+        problem = agent_connection_problem(v)
+        if problem:
+            raise ValueError(f"{problem}, got {v!r}")
         return v
 
     @field_validator("security", "agent_security")

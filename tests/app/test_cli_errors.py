@@ -255,3 +255,29 @@ def one_line_after_logs(stderr: str) -> str:
     lines = [ln for ln in lines if not ln.startswith("pybullet build time")]
     assert len(lines) == 1, stderr
     return lines[0]
+
+
+ARM_EXPECTED = (
+    "expected 'sim' (start the simulated agent) or the agent's Zenoh endpoint tcp/HOST:PORT "
+    "or tls/HOST:PORT (e.g. tcp/127.0.0.1:7447)"
+)
+
+
+@pytest.mark.parametrize(
+    ("value", "reason"),
+    [
+        ("foo://bar", ARM_EXPECTED),
+        ("udpin://0.0.0.0:14540", ARM_EXPECTED),  # a drone's URL on an arm mission
+        ("tcp/127.0.0.1:99999", f"port 99999 outside 1..65535; {ARM_EXPECTED}"),
+    ],
+)
+def test_an_arm_missions_bad_connect_is_one_line_exit_2_and_no_run_folder(
+    tmp_path: Path, value: str, reason: str
+) -> None:
+    from mission_skills.schema import MISSIONS_DIR
+
+    path = MISSIONS_DIR / "reach_red_cube.yaml"
+    code, stderr = i2s_flight("mission", str(path), "--connect", value, "--no-live", cwd=tmp_path)
+    assert code == 2, stderr
+    assert one_line(stderr) == f"invalid mission or option: --connect {value!r}: {reason}"
+    assert list(tmp_path.iterdir()) == []
