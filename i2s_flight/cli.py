@@ -402,6 +402,16 @@ def foresight_serve(
         except yaml.YAMLError as e:
             raise typer.BadParameter(f"--option {name}: cannot read {text!r}: {e}") from None
     if model is not None:
+        if (
+            not (model / "i2s_model.json").exists()
+            and (model / "model" / "i2s_model.json").exists()
+        ):
+            typer.echo(
+                f"foresight serve: --model {model} is a training run folder; its model is "
+                f"--model {model / 'model'}",
+                err=True,
+            )
+            raise typer.Exit(2)
         options["model_dir"] = str(model)
     if backend not in FORESIGHTS:  # backends in their own module register on import
         import contextlib
@@ -550,7 +560,7 @@ def train_foresight(
     last = f", last loss {losses[-1]:.4f}" if losses else ""
     typer.echo(
         f"{out}: {report.step} steps ({report.vae_step} VAE steps), {report.stopped}, "
-        f"{report.seconds:.0f} s on {report.device} ({report.precision}){last}; "
+        f"{report.seconds:.0f} s on {report.device} (mixed precision: {report.precision}){last}; "
         f"model: {report.model_dir}"
     )
 
@@ -855,7 +865,7 @@ def usage_error_line(e: Any, args: list[str]) -> str:
     the value quoted from the command line when the message does not already say it."""
     command = e.ctx.command_path if e.ctx is not None else "i2s-flight"
     message = " ".join(e.format_message().split()).rstrip(".")
-    param = getattr(e, "param", None)
+    param: Any = getattr(e, "param", None)
     if getattr(param, "param_type_name", None) == "option":
         given = _given(args, param.opts + param.secondary_opts)
         if given is not None and repr(given) not in message:
@@ -881,10 +891,9 @@ def missing_extra_line(e: ModuleNotFoundError, command: str) -> str | None:
         return None
     extras = []
     for req in requires:
-        name = re.match(r"^[A-Za-z0-9._-]+", req)
-        extra = re.search(r"extra\s*==\s*[\"']([^\"']+)[\"']", req)
-        if name and extra and _normal(name.group(0)) == _normal(dist):
-            extras.append(extra.group(1))
+        marker = re.search(r"extra\s*==\s*[\"']([^\"']+)[\"']", req)
+        if marker and _normal(req) == _normal(dist):
+            extras.append(marker.group(1))
     if not extras:
         return None
     extra = next((x for x in extras if x != "dev"), extras[0])

@@ -281,3 +281,29 @@ def test_an_arm_missions_bad_connect_is_one_line_exit_2_and_no_run_folder(
     assert code == 2, stderr
     assert one_line(stderr) == f"invalid mission or option: --connect {value!r}: {reason}"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_training_summary_says_what_its_precision_is_and_serve_points_into_the_run_folder(
+    tmp_path: Path, tiny_door_dataset: Path
+) -> None:
+    """One real (one-step, tiny) training run: its summary line names the mixed precision,
+    and serving the run folder instead of its model/ says where the model is."""
+    run = tmp_path / "run"
+    proc = subprocess.run(
+        [
+            str(Path(sys.executable).with_name("i2s-flight")), "train-foresight",
+            "--data", str(tiny_door_dataset), "--out", str(run), "--config", "tiny",
+            "--steps", "1", "--vae-steps", "0", "--size", "32", "--batch-size", "1",
+            "--grad-accum", "1", "--checkpoint-every", "0", "--validate-every", "0",
+            "--no-progress", "--device", "cpu",
+        ],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert re.search(r" s on cpu \(mixed precision: no\), last loss ", proc.stdout), proc.stdout
+    code, stderr = i2s_flight("foresight", "serve", "--model", str(run), cwd=tmp_path)
+    assert code == 2, stderr
+    assert one_line(stderr) == (
+        f"foresight serve: --model {run} is a training run folder; its model is "
+        f"--model {run / 'model'}"
+    )
