@@ -4,9 +4,10 @@ companion computer without PyBullet, torch or diffusers can still fly."""
 from __future__ import annotations
 
 import logging
+import re
 from enum import Enum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -401,6 +402,16 @@ def foresight_serve(
         except yaml.YAMLError as e:
             raise typer.BadParameter(f"--option {name}: cannot read {text!r}: {e}") from None
     if model is not None:
+        if (
+            not (model / "i2s_model.json").exists()
+            and (model / "model" / "i2s_model.json").exists()
+        ):
+            typer.echo(
+                f"foresight serve: --model {model} is a training run folder; its model is "
+                f"--model {model / 'model'}",
+                err=True,
+            )
+            raise typer.Exit(2)
         options["model_dir"] = str(model)
     if backend not in FORESIGHTS:  # backends in their own module register on import
         import contextlib
@@ -549,7 +560,7 @@ def train_foresight(
     last = f", last loss {losses[-1]:.4f}" if losses else ""
     typer.echo(
         f"{out}: {report.step} steps ({report.vae_step} VAE steps), {report.stopped}, "
-        f"{report.seconds:.0f} s on {report.device} ({report.precision}){last}; "
+        f"{report.seconds:.0f} s on {report.device} (mixed precision: {report.precision}){last}; "
         f"model: {report.model_dir}"
     )
 
@@ -565,11 +576,8 @@ def _train_warp(
     seed: int,
     max_minutes: float | None,
 ) -> None:
-    try:
-        from i2s_flight.foresight.warp_train import WarpTrainConfig, train_warp
-    except ModuleNotFoundError as e:
-        typer.echo(f"train-foresight: {e.name} is missing; pip install 'i2s-flight[ml]'", err=True)
-        raise typer.Exit(2) from None
+    from i2s_flight.foresight.warp_train import WarpTrainConfig, train_warp
+
     defaults = WarpTrainConfig()
     cfg = WarpTrainConfig(
         steps=steps or defaults.steps,
@@ -803,6 +811,10 @@ _add_eval()
 def main(argv: list[str] | None = None) -> None:
     """The ``i2s-flight`` entry point: run the command, then exit hard.
 
+    A usage error (an unknown option, a value of the wrong type) is one line on stderr
+    naming the command, the option and the value, exit 2, instead of click's boxed
+    usage panel.
+
     Zenoh's Python binding can leave non-daemon callback threads behind after its session
     is closed, and the interpreter's shutdown waits for them forever: a simulator or agent
     whose parent is gone would linger. So once the command has finished (its own cleanup
@@ -812,9 +824,30 @@ def main(argv: list[str] | None = None) -> None:
     import os
     import sys
 
+    usage_error, click_exception = _click_errors()
+    args = sys.argv[1:] if argv is None else list(argv)
     try:
-        app(argv)
-        code = 0
+        rv = app(args, prog_name="i2s-flight", standalone_mode=False)
+        code = rv if isinstance(rv, int) else 0  # typer.Exit(n) comes back as n
+    except usage_error as e:
+        if type(e).__name__ == "NoArgsIsHelpError":  # `i2s-flight` alone: the help
+            if e.format_message().strip():  # (rich printed it already)
+                e.show()
+        else:
+            print(usage_error_line(e, args), file=sys.stderr)
+        code = e.exit_code
+    except click_exception as e:
+        e.show()
+        code = e.exit_code
+    except typer.Abort:
+        print("Aborted!", file=sys.stderr)
+        code = 1
+    except ModuleNotFoundError as e:  # an optional extra's package: say which extra
+        line = missing_extra_line(e, _command_path(args))
+        if line is None:
+            raise
+        print(line, file=sys.stderr)
+        code = 2
     except SystemExit as e:
         if e.code is None or isinstance(e.code, int):
             code = e.code or 0
@@ -825,6 +858,91 @@ def main(argv: list[str] | None = None) -> None:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+def usage_error_line(e: Any, args: list[str]) -> str:
+    """``i2s-flight mission: Invalid value for '--seed': ... (got 'abc'); see ... --help``:
+    the value quoted from the command line when the message does not already say it."""
+    command = e.ctx.command_path if e.ctx is not None else "i2s-flight"
+    message = " ".join(e.format_message().split()).rstrip(".")
+    param: Any = getattr(e, "param", None)
+    if getattr(param, "param_type_name", None) == "option":
+        given = _given(args, param.opts + param.secondary_opts)
+        if given is not None and repr(given) not in message:
+            message = f"{message} (got {given!r})"
+    return f"{command}: {message}; see {command} --help"
+
+
+# Import names whose distribution is spelt otherwise (the rest: the same name).
+_DISTRIBUTIONS = {"xarm": "xarm-python-sdk"}
+
+
+def missing_extra_line(e: ModuleNotFoundError, command: str) -> str | None:
+    """``i2s-flight train-foresight: diffusers is not installed; it comes with the ml extra:
+    pip install -e '.[ml]'``, from the extras the installed i2s-flight declares (its
+    pyproject); None when the module belongs to no extra."""
+    from importlib import metadata
+
+    module = (e.name or "").split(".")[0]
+    dist = _DISTRIBUTIONS.get(module, module)
+    try:
+        requires = metadata.requires("i2s-flight") or []
+    except metadata.PackageNotFoundError:
+        return None
+    extras = []
+    for req in requires:
+        marker = re.search(r"extra\s*==\s*[\"']([^\"']+)[\"']", req)
+        if marker and _normal(req) == _normal(dist):
+            extras.append(marker.group(1))
+    if not extras:
+        return None
+    extra = next((x for x in extras if x != "dev"), extras[0])
+    # pip would pull torch's default (CUDA, several GB) build for an extra that needs it.
+    needs_torch = any(
+        _normal(req) == "torch" and re.search(rf"extra\s*==\s*[\"']{extra}[\"']", req)
+        for req in requires
+    )
+    torch = " (torch first, the CPU or CUDA build you want: see the README)" if needs_torch else ""
+    return (
+        f"{command}: {module} is not installed; it comes with the {extra} extra: "
+        f"pip install -e '.[{extra}]'{torch}"
+    )
+
+
+def _normal(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", re.split(r"[<>=!~;\[ ]", name, maxsplit=1)[0]).lower()
+
+
+def _command_path(args: list[str]) -> str:
+    """``i2s-flight dataset door`` from the command line (options skipped)."""
+    command = typer.main.get_command(app)
+    path = ["i2s-flight"]
+    for arg in args:
+        if arg.startswith("-"):
+            continue
+        sub = getattr(command, "commands", {}).get(arg)
+        if sub is None:
+            break
+        path.append(arg)
+        command = sub
+    return " ".join(path)
+
+
+def _click_errors() -> tuple[Any, Any]:
+    """The UsageError and ClickException classes typer raises (click's, or from typer 0.26
+    on its vendored copy of click), found from the public ``typer.BadParameter``."""
+    bases = {cls.__name__: cls for cls in typer.BadParameter.__mro__}
+    return bases["UsageError"], bases["ClickException"]
+
+
+def _given(args: list[str], opts: list[str]) -> str | None:
+    """The last value given on the command line for an option spelt as any of ``opts``."""
+    value = None
+    for i, arg in enumerate(args):
+        name, eq, text = arg.partition("=")
+        if name in opts:
+            value = text if eq else (args[i + 1] if i + 1 < len(args) else None)
+    return value
 
 
 if __name__ == "__main__":
