@@ -116,7 +116,10 @@ def write_missions(cfg: EvalConfig) -> dict[str, Path]:
     paths = {}
     for m in cfg.methods:
         p = folder / f"{m.key}.yaml"
-        p.write_text(yaml.safe_dump(method_mission(base, m, cfg.size), sort_keys=False))
+        # The base mission's options of the same backend stay (the shipped warp editor's
+        # arrival and step_scale): a method's model is flown as the mission flies it.
+        mission = method_mission(base, m, cfg.size, keep_base_options=True)
+        p.write_text(yaml.safe_dump(mission, sort_keys=False))
         paths[m.key] = p
     return paths
 

@@ -6,12 +6,15 @@ from pathlib import Path
 
 import pytest
 
-from evaluation.door import method_mission
+from evaluation.door import EvalConfig, method_mission, write_missions
 from evaluation.episodes import EpisodeRecord, read_record, record_path, write_record
 from evaluation.methods import parse_methods
 from evaluation.report import markdown_table, summarise
 from evaluation.seeds import parse_seeds, training_seeds
 from evaluation.stats import wilson_interval
+from mission_skills.schema import MISSIONS_DIR
+
+SHIPPED = MISSIONS_DIR / "door_cross.yaml"
 
 
 def test_seed_ranges_and_lists() -> None:
@@ -66,6 +69,23 @@ def test_method_mission_swaps_foresight_and_controller() -> None:
     assert base["camera"]["width"] == 256  # the base is untouched
     with pytest.raises(ValueError, match="no imagine_servo"):
         method_mission({"steps": [{"skill": "land"}]}, m, None)
+
+
+def test_a_warp_model_is_flown_with_the_shipped_missions_warp_options(tmp_path: Path) -> None:
+    """Regression: ``warp:DIR`` replaced the mission's foresight options by the model folder
+    alone, so the eval flew full steps while the shipped mission flies half steps."""
+    import yaml
+
+    (tmp_path / "w").mkdir()
+    methods = parse_methods(f"warp:{tmp_path / 'w'},oracle")
+    paths = write_missions(EvalConfig(seeds=[1000000], methods=methods, out=tmp_path / "out"))
+    warp = yaml.safe_load(paths[methods[0].key].read_text())["foresight"]
+    shipped = yaml.safe_load(SHIPPED.read_text())["foresight"]["options"]
+    assert warp["backend"] == "warp" and warp["options"]["model_dir"] == str(tmp_path / "w")
+    assert warp["options"]["step_scale"] == shipped["step_scale"] == 0.5
+    assert warp["options"]["arrive_m"] == shipped["arrive_m"]
+    oracle = yaml.safe_load(paths["oracle"].read_text())["foresight"]
+    assert oracle == {"backend": "oracle", "options": {}}  # another backend keeps none
 
 
 def _rec(method: str, seed: int, ok: bool, outcome: str, t: float | None = None) -> EpisodeRecord:
