@@ -378,6 +378,10 @@ class MavlinkEndpoint:
         self._said_wall_s: dict[str, float] = {}
         self._errors_logged = 0
         self._handlers["SETUP_SIGNING"] = self._on_setup_signing
+        # Test-only: while set, no LOCAL_POSITION_NED leaves (streamed, synced, resent or
+        # requested) and everything else, HEARTBEAT included, goes on: an estimator that
+        # stopped publishing on a live link (the runtime must hold on it).
+        self.freeze_local_position = False
         self.signing_key: SigningKey | None = None
         self._allow_setup_signing = False
         self._key_store: Path | None = None
@@ -586,6 +590,12 @@ class MavlinkEndpoint:
 
     # --- send ------------------------------------------------------------------------------------
     def _send(self, link: _Link, msg: Any, addr: Addr | None = None) -> None:
+        if (
+            self.freeze_local_position
+            and msg.get_msgId() == self._m.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+        ):
+            self.stats["local_position_frozen"] += 1
+            return
         buf = msg.pack(link.mav)
         link.mav.seq = (link.mav.seq + 1) % 256
         for target in [addr] if addr is not None else link.targets(self._wall_s):

@@ -69,6 +69,11 @@ class Telemetry:
     in_air: bool = False
     landed_state: int = LANDED_UNKNOWN
     heartbeat_age_s: float = math.inf  # wall seconds since the autopilot's last HEARTBEAT
+    # The position's own age. HEARTBEATs prove the link, not the estimate: an estimator
+    # that stops publishing LOCAL_POSITION_NED while HEARTBEATs go on must still read as
+    # stale, or the geofence runs on where the vehicle was.
+    position_age_s: float = math.inf  # wall seconds since the last position (LOCAL_POSITION_NED)
+    position_stamp_s: float = math.nan  # autopilot time of that position (sim time on the shim)
 
     @property
     def height_m(self) -> float:
@@ -79,7 +84,8 @@ class Telemetry:
         p = ", ".join(f"{x:.2f}" for x in self.p_ned_m)
         return (
             f"mode={self.mode} armed={self.armed} landed_state={self.landed_state} "
-            f"p_ned_m=({p}) yaw_rad={self.yaw_rad:.2f} heartbeat_age_s={self.heartbeat_age_s:.1f}"
+            f"p_ned_m=({p}) yaw_rad={self.yaw_rad:.2f} heartbeat_age_s={self.heartbeat_age_s:.1f} "
+            f"position_age_s={self.position_age_s:.1f}"
         )
 
 

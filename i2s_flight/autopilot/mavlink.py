@@ -514,6 +514,8 @@ class MavlinkAutopilot:
             in_air=self._landed_state in IN_AIR_STATES,
             landed_state=self._landed_state,
             heartbeat_age_s=time.monotonic() - self._last_heartbeat,
+            position_age_s=time.monotonic() - self._last_position,
+            position_stamp_s=self._stamp_s,  # only LOCAL_POSITION_NED moves the stamp
         )
 
     # --- sending ----------------------------------------------------------------------

@@ -121,6 +121,7 @@ class MavsdkAutopilot:
         self._home_local: np.ndarray | None = None
         self._last_heartbeat = -math.inf
         self._last_position = -math.inf
+        self._position_stamp_s = math.nan
 
     # --- link -----------------------------------------------------------------------
     async def connect(self, timeout_s: float = 10.0) -> None:
@@ -206,6 +207,9 @@ class MavsdkAutopilot:
             [pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s], dtype=float
         )
         self._last_position = time.monotonic()
+        # MAVSDK's PositionVelocityNed carries no stamp: the autopilot time known on arrival
+        # (the attitude stream's), which lags the true one by at most an attitude period.
+        self._position_stamp_s = self._stamp_s
 
     def _on_quaternion(self, q: Any) -> None:
         self._q = np.array([q.w, q.x, q.y, q.z], dtype=float)
@@ -256,6 +260,8 @@ class MavsdkAutopilot:
             in_air=self._in_air or self._landed_state in IN_AIR_STATES,
             landed_state=self._landed_state,
             heartbeat_age_s=time.monotonic() - self._last_heartbeat,
+            position_age_s=time.monotonic() - self._last_position,
+            position_stamp_s=self._position_stamp_s,
         )
 
     # --- commands ---------------------------------------------------------------------

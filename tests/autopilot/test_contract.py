@@ -195,6 +195,36 @@ async def test_contract_flight(flight: tuple[Case, Any]) -> None:
         await ap.send_velocity_body(BodyVelocityCommand.hold())
 
 
+async def test_position_age_counts_from_the_last_position_not_the_heartbeat(
+    flight: tuple[Case, Any],
+) -> None:
+    """The shim stops LOCAL_POSITION_NED (its test switch) and keeps its HEARTBEATs: the
+    position's age grows while the heartbeat's does not, and falls once positions return."""
+    case, sim = flight
+    ap = open_autopilot(case.backend, sim.ports.api_url, **case.kwargs)
+    try:
+        await ap.connect(timeout_s=5.0)
+        await ap.wait_ready(timeout_s=10.0)
+        t = ap.telemetry()
+        assert t.position_age_s < 0.5, t.position_age_s
+        assert abs(t.position_stamp_s - sim.t_s) < 0.5, (t.position_stamp_s, sim.t_s)
+        sim.endpoint.freeze_local_position = True
+        try:
+            await asyncio.sleep(1.0)
+            t = ap.telemetry()
+        finally:
+            sim.endpoint.freeze_local_position = False
+        assert t.position_age_s > 0.8, t.position_age_s
+        assert t.heartbeat_age_s < 1.5, t.heartbeat_age_s  # the link never looked lost
+        assert sim.t_s - t.position_stamp_s > 0.8 * SPEED  # its stamp stood still too
+        deadline = time.monotonic() + 2.0
+        while ap.telemetry().position_age_s > 0.2:
+            assert time.monotonic() < deadline, "positions did not come back"
+            await asyncio.sleep(0.02)
+    finally:
+        await ap.close()
+
+
 @pytest.mark.parametrize(
     ("backend", "url"),
     [
