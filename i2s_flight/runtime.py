@@ -4,22 +4,24 @@ Tasks:
 1. Setpoint stream: at a fixed rate (default 20 Hz, up to 50 Hz) it sends the safety
    governor's output for the newest command, or hold (zero velocity) when no fresh command
    exists. It is the only path to the vehicle's offboard input.
-2. Watchdog: camera stale (> 0.5 s) -> hold and flag the fault; autopilot heartbeat lost
-   (> 1.5 s) -> stop commanding and raise :class:`LinkLost`.
+2. Watchdog: camera stale (> 0.5 s) -> hold and flag the fault; position stale (> 0.5 s,
+   its own age, whatever the HEARTBEATs say) -> the governor holds ("stale"), fault
+   "position_stale" until positions come back; autopilot heartbeat lost (> 1.5 s) -> stop
+   commanding and raise :class:`LinkLost`.
 3. The mission itself, as a coroutine handed to :meth:`FlightRuntime.run`. Skills set
    commands with :meth:`FlightRuntime.command`; an abort (SIGINT, a fault) cancels the
    running skill through :meth:`FlightRuntime.abortable`.
 
-Liveness (camera age, heartbeat age, command age) is measured on the wall clock, since a
-dead simulator stops its own clock too; durations inside skills use :meth:`now`, the
-autopilot's time (sim time on the SITL).
+Liveness (camera age, position age, heartbeat age, command age) is measured on the wall
+clock, since a dead simulator stops its own clock too; durations inside skills use
+:meth:`now`, the autopilot's time (sim time on the SITL).
 
 Frame clock (``RuntimeConfig.frame_clock``, for a deterministic lockstep SITL only): the
 whole flight runs on the simulator's frames (:mod:`i2s_flight.frame_clock`). For each
 frame the camera pump waits until the autopilot's telemetry has reached the frame's
 stamp, wakes every waiting skill, lets each take its decision and wait again, sends
 the one governed setpoint for that frame, and only then acknowledges the frame. The
-wall-clock stream stays idle; command age and camera age count in sim time, with
+wall-clock stream stays idle; command, camera and position age count in sim time, with
 wall-clock backstops. The same seed then flies the same flight on any machine.
 """
 
@@ -75,7 +77,10 @@ class RuntimeConfig:
     camera_stale_backstop_s: float = 10.0
     heartbeat_lost_s: float = 1.5
     command_max_age_s: float = 0.5  # a command not refreshed for this long is replaced by hold
-    telemetry_max_age_s: float = 1.0  # older telemetry: the governor holds ("stale")
+    # An older position: the governor holds ("stale"), the fault is "position_stale". Its
+    # own age, not the HEARTBEAT's: an estimate can freeze on a live link. Judged on the
+    # camera's clock (see _position_stale): the wall, or sim time in lockstep.
+    position_max_age_s: float = 0.5
     watchdog_period_s: float = 0.05
     telemetry_log_period_s: float = 0.2  # telemetry lines in the flight log (wall)
     # The flight on a deterministic lockstep simulator's frames (module docstring). The
@@ -106,7 +111,7 @@ class RuntimeConfig:
             "camera_stale_backstop_s",
             "heartbeat_lost_s",
             "command_max_age_s",
-            "telemetry_max_age_s",
+            "position_max_age_s",
             "frame_settle_s",
             "telemetry_sync_s",
         ):
@@ -149,6 +154,7 @@ class FlightRuntime(FaultScope):
         self._offboard = False
         self._init_fault_scope()
         self.camera_fault = False
+        self.position_fault = False
         self.link_lost = False
         self.stream = StreamStats()
         self._keep_intervals = keep_intervals
@@ -439,8 +445,9 @@ class FlightRuntime(FaultScope):
 
     # --- telemetry for the governor ---------------------------------------------------
     def snapshot(self) -> VehicleSnapshot | None:
+        """What the governor may trust, or None (it holds): no link or a stale position."""
         t: Telemetry = self.autopilot.telemetry()
-        if t.heartbeat_age_s > self.config.telemetry_max_age_s + self.config.heartbeat_lost_s:
+        if t.heartbeat_age_s > self.config.heartbeat_lost_s or self._position_stale(t)[0]:
             return None
         if not (np.all(np.isfinite(t.p_ned_m)) and math.isfinite(t.yaw_rad)):
             return None
@@ -450,6 +457,28 @@ class FlightRuntime(FaultScope):
             v_ned_m_s=t.v_ned_m_s,
             in_air=t.in_air,
             stamp_s=t.stamp_s,
+        )
+
+    def _position_stale(self, t: Telemetry) -> tuple[bool, str]:
+        """(stale?, why): the position's age, on the camera's clock. The wall in flight; on
+        a frame clock or with camera_stale_clock "sim", the sim time from the position's
+        stamp to the newest frame's (a lockstep simulator's streams stand still while it
+        waits for the app, so the wall would cry wolf), with the camera's wall backstop."""
+        cfg = self.config
+        limit = cfg.position_max_age_s
+        frame = self._frame
+        if frame is None or (self.frames is None and cfg.camera_stale_clock != "sim"):
+            return not t.position_age_s <= limit, (
+                f"no position for {t.position_age_s:.2f} s (limit {limit} s)"
+            )
+        if not t.position_age_s <= cfg.camera_stale_backstop_s:
+            return True, (
+                f"no position for {t.position_age_s:.2f} s of wall time "
+                f"(backstop {cfg.camera_stale_backstop_s} s)"
+            )
+        sim_age_s = frame.stamp_s - t.position_stamp_s
+        return not sim_age_s <= limit, (
+            f"no position for {sim_age_s:.2f} s of sim time (limit {limit} s)"
         )
 
     # --- the tasks --------------------------------------------------------------------
@@ -528,6 +557,14 @@ class FlightRuntime(FaultScope):
                     self.log.fault(str(f))
                 self.abort(str(f))
                 raise f
+            # The stream holds at once (snapshot() is None); this records the fault.
+            stale, why = self._position_stale(self.autopilot.telemetry())
+            if stale and not self.position_fault and self._offboard:
+                self.position_fault = True
+                self.fault("position_stale", why)
+            elif not stale and self.position_fault:
+                self.position_fault = False
+                self._event("position back")
             if self.camera is not None:
                 stale, age_text = self._camera_stale()
                 if stale and not self.camera_fault and self._offboard:

@@ -413,9 +413,12 @@ async def _fly_async(
         if foresight is not None:
             await warm_up(foresight)  # weights load on the ground, not in the first subgoal
         # In lockstep the simulator pauses for the app, so frames arrive as fast as both
-        # sides manage together: the wall-clock staleness limit is relaxed there only.
+        # sides manage together: the wall-clock staleness limit is relaxed there only. Its
+        # position streams (sim time) pause with it, so the same goes for their age.
         runtime_cfg = (
-            RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S)
+            RuntimeConfig(
+                camera_stale_s=LOCKSTEP_CAMERA_STALE_S, position_max_age_s=LOCKSTEP_CAMERA_STALE_S
+            )
             if env.lockstep
             else RuntimeConfig()
         )
