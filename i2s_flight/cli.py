@@ -147,12 +147,13 @@ def mission(
         int, typer.Option(help="Scene seed of the embedded SITL; seeds the controller too.")
     ] = 0,
     world: Annotated[
-        str,
+        str | None,
         typer.Option(
-            help="World of the embedded SITL: door (paper difficulty: a start pose drawn "
-            "from the seed) or door-easy (the door straight ahead)."
+            help="World of the embedded SITL, over the mission's sim.world (default door): "
+            "door (paper difficulty: a start pose drawn from the seed), door-easy (the door "
+            "straight ahead) or plain (a ground plane; no goal, so the steps decide success)."
         ),
-    ] = "door",
+    ] = None,
     foresight: Annotated[
         str | None,
         typer.Option(help="Override the mission's foresight backend (oracle, final-image, ...)."),
@@ -182,7 +183,7 @@ def mission(
     ] = False,
 ) -> None:
     """Fly a mission: takeoff, imagine-and-servo, hard-coded skills, land. Without a vehicle
-    connection it starts the embedded SITL (door world) and flies there."""
+    connection it starts the embedded SITL (the mission's sim.world, default door) and flies there."""
     from mission_skills.fly import FlyOptions, fly
 
     raise typer.Exit(

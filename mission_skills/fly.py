@@ -6,8 +6,9 @@
 3. Connect the autopilot, the camera and the foresight; build the runtime.
 4. Run the steps (live progress display); SIGINT -> hold, then land.
 5. Write the run folder: flight.jsonl, subgoal/reached images, plots, summary.json.
-Exit status: 0 success (in the SITL's door world: the door was crossed), 1 failure,
-2 invalid mission or arguments, 3 link lost.
+Exit status: 0 success (every step did; in an embedded SITL world with a goal, a door
+world, the judge saw it crossed too), 1 failure, 2 invalid mission or arguments, 3 link
+lost. The world is the mission's ``sim.world`` (default door), or ``--world``.
 
 Arm missions (``robot:``) take the same steps with the arm agent in place of the autopilot
 (:mod:`mission_skills.fly_arm`); :func:`fly` picks the flier from the mission's kind.
@@ -31,7 +32,14 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from mission_skills.schema import AnyMission, Mission, MissionError, load_mission
+from mission_skills.schema import (
+    GOAL_WORLDS,
+    SIM_WORLDS,
+    AnyMission,
+    Mission,
+    MissionError,
+    load_mission,
+)
 
 log = logging.getLogger(__name__)
 
@@ -40,8 +48,8 @@ SITL_CONNECTION = "sitl"
 # Wall time. The sim-clock judgement (RuntimeConfig.camera_stale_clock="sim") failed CI
 # flights (MAVSDK's attitude stamps, a fault right at a skill's start), so it is opt-in.
 LOCKSTEP_CAMERA_STALE_S = 1.0
-# The embedded SITL's scenes a door mission flies in (sitl/world.py, sitl/door_world.py).
-SITL_WORLDS = ("door", "door-easy")
+# The embedded SITL's scenes a mission may fly in (sitl/world.py, sitl/door_world.py).
+SITL_WORLDS = SIM_WORLDS
 
 
 @dataclass
@@ -49,7 +57,7 @@ class FlyOptions:
     path: Path
     connect: str | None = None
     seed: int = 0
-    world: str = "door"  # the embedded SITL's scene (SITL_WORLDS)
+    world: str | None = None  # the embedded SITL's scene (SITL_WORLDS); None: the mission's
     foresight: str | None = None
     autopilot: str | None = None  # backend: mavlink or mavsdk
     controller: str | None = None
@@ -132,6 +140,7 @@ def invalid(console: Console, e: Exception) -> int:
 
 def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
     connection = opts.connect or mission.vehicle.connection or SITL_CONNECTION
+    world = opts.world or mission.sim.world
     try:
         check_connection(connection, "--connect" if opts.connect else "vehicle.connection")
         _check_names(mission, opts)
@@ -153,7 +162,7 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
             cam = mission.camera
             sitl = EmbeddedSitl(
                 SitlOptions(
-                    world=opts.world,
+                    world=world,
                     seed=opts.seed,
                     autopilot=opts.sitl_autopilot,
                     width=cam.width,
@@ -170,7 +179,7 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
                 record_path=run.path / "judge.json",
             )
             console.print(
-                f"starting the embedded SITL ({opts.world} world, seed {opts.seed}, {opts.sitl_autopilot}, "
+                f"starting the embedded SITL ({world} world, seed {opts.seed}, {opts.sitl_autopilot}, "
                 f"{'deterministic lockstep' if opts.deterministic else 'lockstep'}"
                 f"{'' if sitl.options.privileged else '; camera and MAVLink only, no privileged outputs'})"
             )
@@ -188,7 +197,7 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
         "file": str(opts.path),
         "connection": connection,
         "seed": opts.seed,
-        "world": opts.world if sitl is not None else None,
+        "world": world if sitl is not None else None,
         # Whether the embedded SITL served its privileged outputs (true poses, renders).
         "sitl_privileged": sitl.options.privileged if sitl is not None else None,
         "run_dir": str(run.path),
@@ -197,6 +206,8 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
     }
     if sitl is not None:
         summary["sitl"] = sitl.outcome()
+    if sitl is not None and world in GOAL_WORLDS:
+        # The world has a goal: the steps may all succeed and the door still be missed.
         outcome = (summary["sitl"] or {}).get("outcome", "unknown")
         summary["outcome"] = outcome
         if code == EXIT_OK and outcome != "crossed":
@@ -265,7 +276,7 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
     from i2s_flight.autopilot.base import AUTOPILOTS
     from i2s_flight.camera.base import CAMERAS
 
-    if opts.world not in SITL_WORLDS:
+    if opts.world is not None and opts.world not in SITL_WORLDS:
         raise KeyError(f"--world: unknown {opts.world!r}; known: {', '.join(SITL_WORLDS)}")
     ap = opts.autopilot or mission.vehicle.autopilot
     if ap not in AUTOPILOTS:

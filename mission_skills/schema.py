@@ -143,6 +143,23 @@ class SigningConfig(_Model):
         return self
 
 
+SimWorld: TypeAlias = Literal["plain", "door", "door-easy"]
+SIM_WORLDS: tuple[str, ...] = typing.get_args(SimWorld)
+"""The embedded SITL's scenes (sitl/world.py, sitl/door_world.py) a mission may name."""
+GOAL_WORLDS: frozenset[str] = frozenset({"door", "door-easy"})
+"""The scenes with a goal: there the SITL's judge decides success (the door crossed)."""
+
+
+class SimSection(_Model):
+    """The embedded SITL (``vehicle.connection: sitl``): which scene it starts. The command
+    line's ``--world`` overrides it; a flight on a real vehicle ignores it."""
+
+    world: SimWorld = "door"
+    """``plain`` (a ground plane, no goal: the steps decide), ``door`` (the paper's door,
+    a start drawn from the seed) or ``door-easy`` (the door straight ahead); in a door
+    world the mission succeeds only if the judge saw the door crossed."""
+
+
 class VehicleConfig(_Model):
     """How to reach the autopilot. Leave out to take it from the command line."""
 
@@ -489,6 +506,7 @@ class Mission(_MissionBase):
     foresight: ForesightConfig | None = None
     safety: SafetyOverrides = Field(default_factory=SafetyOverrides)
     camera: CameraConfig = Field(default_factory=CameraConfig)
+    sim: SimSection = Field(default_factory=SimSection)
     steps: Annotated[list[Step], Field(min_length=1)]
 
     @property

@@ -153,7 +153,7 @@ def test_a_yaml_serial_port_that_is_not_there_is_refused_before_the_run_folder(
         ),
         (
             ["--world", "moon"],
-            "invalid mission or option: --world: unknown 'moon'; known: door, door-easy",
+            "invalid mission or option: --world: unknown 'moon'; known: plain, door, door-easy",
         ),
     ],
 )

@@ -329,3 +329,17 @@ def test_model_validate_runs_the_same_checks() -> None:
     m = Mission.model_validate({"name": "x", "steps": [{"skill": "takeoff"}, {"skill": "land"}]})
     assert isinstance(m.steps[1], Land)
     assert m.where(("steps", 1)) == "<mission>"  # no file: no line
+
+
+def test_the_mission_names_its_sim_world_and_an_unknown_one_is_a_located_error(
+    tmp_path: Path,
+) -> None:
+    steps = "steps:\n  - skill: takeoff\n  - skill: land\n"
+    default = load_mission(write(tmp_path, "name: t\n" + steps))
+    assert default.sim.world == "door"  # the shipped door mission says nothing
+    plain = load_mission(write(tmp_path, "name: t\nsim:\n  world: plain\n" + steps, "p.yaml"))
+    assert plain.sim.world == "plain"
+    p = write(tmp_path, "name: t\nsim:\n  world: moon\n" + steps, "bad.yaml")
+    (issue,) = errors_of(p)
+    assert issue.startswith(f"{p}:3: sim.world:"), issue
+    assert "'moon'" in issue and "plain" in issue and "door-easy" in issue, issue
