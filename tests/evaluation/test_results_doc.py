@@ -75,3 +75,32 @@ def test_the_world_shows_in_the_command_and_kept_sections_come_over(tmp_path: Pa
     assert text.split("## door-heldout", 1)[1].strip() == old_section.strip()
     with pytest.raises(ValueError, match="no section nowhere"):
         write_results_doc([new], page, keep=["nowhere"])
+
+
+def test_a_folder_flown_with_another_mission_text_says_so(tmp_path: Path) -> None:
+    from evaluation.results_doc import MISSIONS_DIR
+
+    shipped = MISSIONS_DIR / "door_cross.yaml"
+    page = tmp_path / "docs" / "results.md"
+    for name, text, expect in (
+        ("today", shipped.read_text(), False),
+        ("earlier", shipped.read_text().replace("step_scale: 0.5", "step_scale: 1.0"), True),
+    ):
+        out = tmp_path / name
+        out.mkdir()
+        ident = {
+            "task": "door",
+            "world": "door",
+            "mission": f"/elsewhere/{shipped.name}",
+            "mission_text": text,
+            "methods": {"oracle": "oracle"},
+        }
+        (out / "eval.json").write_text(json.dumps({"identity": ident}))
+        write_results(
+            out,
+            [EpisodeRecord("oracle", 1000000, True, "crossed", 0, 40.0, 3)],
+            {"oracle": "oracle"},
+            [1000000],
+        )
+        write_results_doc([out], page)
+        assert ("Flown with an earlier text of `door_cross.yaml`" in page.read_text()) == expect
