@@ -14,12 +14,12 @@ from __future__ import annotations
 import json
 import logging
 import os
-import socket
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from i2s_flight.udp_ports import udp_ports_free
 from mission_skills.embedded import EmbeddedProcess, PortTaken, free_tcp_port
 
 log = logging.getLogger(__name__)
@@ -30,21 +30,12 @@ PX4_API_REMOTE, PX4_API_LOCAL, PX4_GCS_REMOTE, PX4_GCS_LOCAL = 14540, 14580, 145
 INSTANCES_ENV = "I2S_SITL_INSTANCES"
 
 
-def _udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("0.0.0.0", port))
-        except OSError:
-            return False
-    return True
-
-
 def free_instance(start: int = 1, stop: int = 100) -> int:
     """A PX4 SITL instance whose four UDP ports are all free (instance 0 is left to a real
     PX4 SITL or a user's own shim)."""
     for i in range(start, stop):
-        if all(
-            _udp_free(p + i) for p in (PX4_API_REMOTE, PX4_API_LOCAL, PX4_GCS_REMOTE, PX4_GCS_LOCAL)
+        if udp_ports_free(
+            p + i for p in (PX4_API_REMOTE, PX4_API_LOCAL, PX4_GCS_REMOTE, PX4_GCS_LOCAL)
         ):
             return i
     raise RuntimeError(

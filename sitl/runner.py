@@ -154,21 +154,12 @@ def zenoh_message(error: str, endpoint: str | None) -> str:
 def next_free_instance(start: int, stop: int = 1000) -> int | None:
     """The first instance from ``start`` whose four UDP ports (both ends of both links)
     are free, or None."""
-    import socket
-
+    from i2s_flight.udp_ports import udp_ports_free
     from sitl.mavlink_px4 import MavlinkPorts
-
-    def free(port: int) -> bool:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("0.0.0.0", port))
-            except OSError:
-                return False
-        return True
 
     for n in range(max(start, 1), stop):
         p = MavlinkPorts.for_instance(n)
-        if all(free(port) for port in (p.api_local, p.api_remote, p.gcs_local, p.gcs_remote)):
+        if udp_ports_free((p.api_local, p.api_remote, p.gcs_local, p.gcs_remote)):
             return n
     return None
 

@@ -308,6 +308,10 @@ class MavsdkAutopilot:
             reasons.append("no position in the last second")
         if self._home_local is None:
             reasons.append("no HOME_POSITION yet")
+        if self._landed_state == LANDED_UNKNOWN:
+            # Take-off and landing read it; on a loaded machine MAVSDK's first
+            # EXTENDED_SYS_STATE came after position and home (the contract test saw it).
+            reasons.append("no landed state (EXTENDED_SYS_STATE) yet")
         return reasons
 
     async def arm(self, timeout_s: float = 5.0) -> None:
