@@ -18,8 +18,7 @@ import shutil
 from collections.abc import Sequence
 from pathlib import Path
 
-#: The shipped missions, which a folder's recorded mission text is compared with.
-MISSIONS_DIR = Path(__file__).resolve().parents[1] / "mission_skills" / "missions"
+from mission_skills.schema import MISSIONS_DIR
 
 HEADER = """# Results
 

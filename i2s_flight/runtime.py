@@ -357,16 +357,18 @@ class FlightRuntime(FaultScope):
         """The skill is done with ``frame``; on a frame clock the pump acknowledges it
         once every skill waits again (so this only matters in plain lockstep)."""
         if self.camera is not None and self.frames is None:
-            if self.config.lockstep_real_time and getattr(self.camera, "lockstep", False):
+            if self.config.lockstep_real_time:
                 self._ack_paced(frame)
             else:
                 self.camera.done(frame)
 
     def _ack_paced(self, frame: Frame) -> None:
-        """Acknowledge ``frame`` once the wall clock has caught up with its stamp; the
-        skill goes on at once (the next frame only comes after the acknowledgement)."""
+        """Acknowledge ``frame``; a lockstep camera's once the wall clock has caught up with
+        its stamp (:class:`AckPacer`). The caller goes on at once: in lockstep the next frame
+        only comes after the acknowledgement."""
         assert self.camera is not None
-        delay_s = self._ack_pacer.delay_s(frame.stamp_s, self._wall())
+        lockstep = getattr(self.camera, "lockstep", False)
+        delay_s = self._ack_pacer.delay_s(frame.stamp_s, self._wall()) if lockstep else 0.0
         if delay_s > 0.0:
             asyncio.get_running_loop().call_later(delay_s, self.camera.done, frame)
         else:
@@ -404,12 +406,7 @@ class FlightRuntime(FaultScope):
     async def _pump_plain(self, frame: Frame) -> None:
         await self._set_frame(frame)
         if self._consumers == 0:
-            assert self.camera is not None
-            if getattr(self.camera, "lockstep", False):
-                delay_s = self._ack_pacer.delay_s(frame.stamp_s, self._wall())
-                if delay_s > 0.0:
-                    await asyncio.sleep(delay_s)
-            self.camera.done(frame)
+            self._ack_paced(frame)
 
     async def _pump_on_frames(self, frame: Frame) -> None:
         """The frame clock's step (module docstring): telemetry, wake, settle, setpoint, ack."""

@@ -19,12 +19,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from i2s_flight.udp_ports import udp_ports_free
+from i2s_flight.udp_ports import PX4_API_REMOTE, first_free_px4_instance
 from mission_skills.embedded import EmbeddedProcess, PortTaken, free_tcp_port
 
 log = logging.getLogger(__name__)
 
-PX4_API_REMOTE, PX4_API_LOCAL, PX4_GCS_REMOTE, PX4_GCS_LOCAL = 14540, 14580, 14550, 18570
 #: ``I2S_SITL_INSTANCES=150-159`` keeps the embedded SITL to those instances (a test suite
 #: that owns a port range); by default any free one in 1..99.
 INSTANCES_ENV = "I2S_SITL_INSTANCES"
@@ -33,11 +32,9 @@ INSTANCES_ENV = "I2S_SITL_INSTANCES"
 def free_instance(start: int = 1, stop: int = 100) -> int:
     """A PX4 SITL instance whose four UDP ports are all free (instance 0 is left to a real
     PX4 SITL or a user's own shim)."""
-    for i in range(start, stop):
-        if udp_ports_free(
-            p + i for p in (PX4_API_REMOTE, PX4_API_LOCAL, PX4_GCS_REMOTE, PX4_GCS_LOCAL)
-        ):
-            return i
+    found = first_free_px4_instance(start, stop)
+    if found is not None:
+        return found
     raise RuntimeError(
         f"no free PX4 SITL instance in {start}..{stop - 1}: UDP ports 14540+i etc. all taken"
     )

@@ -48,8 +48,6 @@ SITL_CONNECTION = "sitl"
 # Wall time. The sim-clock judgement (RuntimeConfig.camera_stale_clock="sim") failed CI
 # flights (MAVSDK's attitude stamps, a fault right at a skill's start), so it is opt-in.
 LOCKSTEP_CAMERA_STALE_S = 1.0
-# The embedded SITL's scenes a mission may fly in (sitl/world.py, sitl/door_world.py).
-SITL_WORLDS = SIM_WORLDS
 
 
 @dataclass
@@ -57,7 +55,7 @@ class FlyOptions:
     path: Path
     connect: str | None = None
     seed: int = 0
-    world: str | None = None  # the embedded SITL's scene (SITL_WORLDS); None: the mission's
+    world: str | None = None  # the embedded SITL's scene (SIM_WORLDS); None: the mission's
     foresight: str | None = None
     autopilot: str | None = None  # backend: mavlink or mavsdk
     controller: str | None = None
@@ -276,8 +274,8 @@ def _check_names(mission: Mission, opts: FlyOptions) -> None:
     from i2s_flight.autopilot.base import AUTOPILOTS
     from i2s_flight.camera.base import CAMERAS
 
-    if opts.world is not None and opts.world not in SITL_WORLDS:
-        raise KeyError(f"--world: unknown {opts.world!r}; known: {', '.join(SITL_WORLDS)}")
+    if opts.world is not None and opts.world not in SIM_WORLDS:
+        raise KeyError(f"--world: unknown {opts.world!r}; known: {', '.join(SIM_WORLDS)}")
     ap = opts.autopilot or mission.vehicle.autopilot
     if ap not in AUTOPILOTS:
         raise KeyError(

@@ -154,14 +154,9 @@ def zenoh_message(error: str, endpoint: str | None) -> str:
 def next_free_instance(start: int, stop: int = 1000) -> int | None:
     """The first instance from ``start`` whose four UDP ports (both ends of both links)
     are free, or None."""
-    from i2s_flight.udp_ports import udp_ports_free
-    from sitl.mavlink_px4 import MavlinkPorts
+    from i2s_flight.udp_ports import first_free_px4_instance
 
-    for n in range(max(start, 1), stop):
-        p = MavlinkPorts.for_instance(n)
-        if udp_ports_free((p.api_local, p.api_remote, p.gcs_local, p.gcs_remote)):
-            return n
-    return None
+    return first_free_px4_instance(max(start, 1), stop)
 
 
 def process_alive(pid: int) -> bool:

@@ -25,7 +25,7 @@ from typer.testing import CliRunner
 
 from i2s_flight.cli import app
 from i2s_flight.flightlog import read_log
-from i2s_flight.udp_ports import udp_ports_free
+from i2s_flight.udp_ports import px4_sitl_ports, udp_ports_free
 from tests.app._flight import is_zero
 
 VEHICLE_PORT = 14540 + 170  # where `--connect udpout://127.0.0.1:PORT` would send
@@ -219,7 +219,7 @@ def test_the_console_entry_point_exits_2(tmp_path: Path, vehicle_port: socket.so
 
 
 def _udp_ports_free(instance: int) -> bool:
-    return udp_ports_free((14540 + instance, 14580 + instance, 14550 + instance, 18570 + instance))
+    return udp_ports_free(px4_sitl_ports(instance))
 
 
 def _wait_for_log(out: Path, predicate: Any, timeout_s: float, proc: subprocess.Popen[str]) -> None:
