@@ -362,13 +362,18 @@ class FlightRuntime(FaultScope):
             else:
                 self.camera.done(frame)
 
+    def _ack_delay_s(self, frame: Frame) -> float:
+        """How long to hold back the acknowledgement of ``frame``: a lockstep camera's until
+        the wall clock has caught up with its stamp (:class:`AckPacer`), else none."""
+        if not getattr(self.camera, "lockstep", False):
+            return 0.0
+        return self._ack_pacer.delay_s(frame.stamp_s, self._wall())
+
     def _ack_paced(self, frame: Frame) -> None:
-        """Acknowledge ``frame``; a lockstep camera's once the wall clock has caught up with
-        its stamp (:class:`AckPacer`). The caller goes on at once: in lockstep the next frame
-        only comes after the acknowledgement."""
+        """Acknowledge ``frame`` after :meth:`_ack_delay_s`; the skill goes on at once (in
+        lockstep the next frame only comes after the acknowledgement)."""
         assert self.camera is not None
-        lockstep = getattr(self.camera, "lockstep", False)
-        delay_s = self._ack_pacer.delay_s(frame.stamp_s, self._wall()) if lockstep else 0.0
+        delay_s = self._ack_delay_s(frame)
         if delay_s > 0.0:
             asyncio.get_running_loop().call_later(delay_s, self.camera.done, frame)
         else:
@@ -406,7 +411,11 @@ class FlightRuntime(FaultScope):
     async def _pump_plain(self, frame: Frame) -> None:
         await self._set_frame(frame)
         if self._consumers == 0:
-            self._ack_paced(frame)
+            assert self.camera is not None
+            delay_s = self._ack_delay_s(frame)
+            if delay_s > 0.0:
+                await asyncio.sleep(delay_s)
+            self.camera.done(frame)
 
     async def _pump_on_frames(self, frame: Frame) -> None:
         """The frame clock's step (module docstring): telemetry, wake, settle, setpoint, ack."""
