@@ -262,6 +262,29 @@ class FlightRuntime(FaultScope):
         yaw = math.atan2(R[1, 0], R[0, 0])
         return euler_to_matrix(0.0, 0.0, yaw).T @ R
 
+    def camera_pose(self) -> np.ndarray | None:
+        """T_ned_cam from the autopilot's attitude and local position and the mount; None
+        without both."""
+        t = self.autopilot.telemetry()
+        if not (np.all(np.isfinite(t.q_ned_frd)) and np.all(np.isfinite(t.p_ned_m))):
+            return None
+        T = np.eye(4)
+        T[:3, :3] = quat_to_matrix(t.q_ned_frd)
+        T[:3, 3] = t.p_ned_m
+        return T @ self.T_body_cam
+
+    def servo_velocity(self) -> np.ndarray | None:
+        """The vehicle's velocity in the servo's DoF (yaw-aligned level frame, m/s, and yaw
+        rate, rad/s) from the autopilot's estimate; the yaw rate is the one last commanded
+        (telemetry carries no rates). None without a finite velocity."""
+        t = self.autopilot.telemetry()
+        v, yaw = np.asarray(t.v_ned_m_s, dtype=np.float64), t.yaw_rad
+        if not (np.all(np.isfinite(v)) and math.isfinite(yaw)):
+            return None
+        c, s = math.cos(yaw), math.sin(yaw)
+        rate = self._cmd.yaw_rate_rad_s if self._cmd is not None else 0.0
+        return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2], rate])
+
     def aux_frames(self) -> tuple[Frame, ...]:
         return ()
 

@@ -19,9 +19,9 @@ multi-view foresight (``aux_frames``), and takes the controller's twist
 from __future__ import annotations
 
 import asyncio
-import inspect
 import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -33,8 +33,10 @@ from i2s_flight.foresight.base import (
     subgoal_difference,
 )
 from i2s_flight.servo.base import CONTROLLERS, Controller, ServoObservation
+from i2s_flight.servo.metrics import SubgoalServo, subgoal_servo
 from i2s_flight.types import Frame
 from mission_skills import schema
+from mission_skills.servo_inputs import ServoInputs, subgoal_tilt
 from mission_skills.skill import SKILLS, SkillContext, SkillResult
 
 #: A subgoal that takes longer than this to imagine aborts the skill (then hold, land).
@@ -127,6 +129,7 @@ class ImagineServo:
         previous: Subgoal | None = None
         total_steps, last_index = 0, -1
         pe_history: list[float] = []
+        servo: list[SubgoalServo] = []
         with rt.consume_frames():
             for k in range(st.subgoal_budget):
                 if rt.now() > deadline:
@@ -135,6 +138,7 @@ class ImagineServo:
                         False, f"timeout after {st.timeout_s:.0f} s at subgoal {k}", {"subgoals": k}
                     )
                 frame = await rt.next_frame(last_index)
+                R_level_body_input = rt.servo_attitude()  # the tilt an edit of it keeps
                 ctx.progress(skill=self.name, subgoal=k, status="imagining")
                 try:
                     subgoal, last_index = await self._imagine(ctx, frame, deadline)
@@ -158,14 +162,16 @@ class ImagineServo:
                     return SkillResult(
                         True,
                         f"arrived: subgoal {k} differs by {diff:.0f} < eps_p {st.eps_p:g}",
-                        {"subgoals": k, "pe": pe_history},
+                        _result_data(k, pe_history, servo),
                     )
                 previous = subgoal
-                pe, last_index, n = await self._servo(
-                    ctx, controller, subgoal, k, total_steps, deadline, last_index
+                inputs = ServoInputs(controller, rt, subgoal_tilt(subgoal, R_level_body_input))
+                pe, last_index, figures = await self._servo(
+                    ctx, controller, subgoal, k, total_steps, deadline, last_index, inputs
                 )
-                total_steps += n
+                total_steps += figures.steps
                 pe_history.append(pe)
+                servo.append(figures)
                 reached = rt.latest_frame
                 if ctx.run is not None and reached is not None:
                     ctx.run.save_image("reached", f"{k:03d}", reached.rgb)
@@ -173,7 +179,7 @@ class ImagineServo:
         return SkillResult(
             True,
             f"subgoal budget {st.subgoal_budget} spent",
-            {"subgoals": st.subgoal_budget, "pe": pe_history},
+            _result_data(st.subgoal_budget, pe_history, servo),
         )
 
     async def _servo(
@@ -185,12 +191,15 @@ class ImagineServo:
         step0: int,
         deadline: float,
         after_index: int = -1,
-    ) -> tuple[float, int, int]:
+        inputs: ServoInputs | None = None,
+    ) -> tuple[float, int, SubgoalServo]:
+        """Servo to one subgoal: (the last error, the last frame's index, its figures)."""
         rt, st = ctx.robot, self.step
-        prev_frame: Frame | None = None
-        # Controllers that solve in 4 DoF take the current roll/pitch (keyword-only extra).
-        takes_attitude = "R_level_body" in inspect.signature(controller.step).parameters
+        inputs = inputs or ServoInputs(controller, rt, None)
         pe, faults, n = math.inf, 0, 0
+        pes: list[float] = []
+        vs: list[list[float]] = []
+        ts: list[float] = []
         last_index = after_index
         for n in range(1, st.servo_max_steps + 1):
             rt.check()
@@ -198,8 +207,8 @@ class ImagineServo:
                 break
             frame = await rt.next_frame(last_index)
             last_index = frame.index
+            prev_frame, kw = inputs.step(frame)
             obs = ServoObservation(current=frame, goal_rgb=subgoal.rgb, previous=prev_frame)
-            kw = {"R_level_body": rt.servo_attitude()} if takes_attitude else {}
             try:
                 out = await asyncio.to_thread(controller.step, obs, **kw)
                 if not np.all(np.isfinite(out.twist.as_vector())):
@@ -224,18 +233,31 @@ class ImagineServo:
             faults = 0
             rt.frame_done(frame)
             pe = out.photometric_error
+            pes.append(pe)
+            vs.append(out.twist.v_m_s.tolist())
+            ts.append(rt.now())
             if ctx.flightlog is not None:
                 ctx.flightlog.servo(
                     step=step0 + n,
                     subgoal=k,
                     photometric_error=pe,
                     twist=out.twist,
-                    t_s=rt.now(),
+                    t_s=ts[-1],
                     timings_s=out.timings_s,
+                    info=out.info,
                 )
             ctx.progress(skill=self.name, subgoal=k, pe=pe, step=n, status="servoing")
             if done:
                 break
-            prev_frame = frame
         rt.hold("skill_hold")
-        return pe, last_index, n
+        return pe, last_index, subgoal_servo(k, pes, vs, ts, st.eps_phi)
+
+
+def _result_data(subgoals: int, pe: list[float], servo: list[SubgoalServo]) -> dict[str, Any]:
+    """The step's data: subgoals, last errors and each subgoal's convergence figures."""
+    return {
+        "subgoals": subgoals,
+        "pe": pe,
+        "servo": [s.to_json() for s in servo],
+        "servo_s": sum(s.duration_s for s in servo),
+    }

@@ -75,6 +75,17 @@ class RobotRuntime(Protocol):
         """``R_level_body`` for a 4-DoF solve (the drone's roll/pitch); None for the arm."""
         ...
 
+    def camera_pose(self) -> np.ndarray | None:
+        """``T_ned_cam`` (4x4) from the robot's own state estimate (the autopilot's attitude
+        and local position, and the mount), for the servo's depth from motion and its tilt
+        corrections; None when unknown (the arm)."""
+        ...
+
+    def servo_velocity(self) -> np.ndarray | None:
+        """The robot's current velocity in the DoF of :meth:`servo_dof`, for a controller
+        that models the carrier's velocity lag; None when unknown (the arm)."""
+        ...
+
     def aux_frames(self) -> tuple[Frame, ...]:
         """Fresh frames of the robot's other cameras (the arm's overhead view), for
         multi-view foresight models; () when there are none."""

@@ -21,7 +21,7 @@ import numpy as np
 
 from i2s_flight.autopilot.signing import SigningKey, load_key_env, load_key_file
 from i2s_flight.camera.base import CAMERAS, Camera
-from i2s_flight.foresight.base import FORESIGHTS, Foresight
+from i2s_flight.foresight.base import FORESIGHTS, LEVEL_VIEW, Foresight
 from i2s_flight.frames import CameraMount
 from i2s_flight.link import keys
 from i2s_flight.registry import Registry
@@ -141,7 +141,9 @@ class _SimFinalImage:
             path = self._oracle.plan(_T_from_pose(pose))
             view = await self._oracle.view_at(path.waypoints[-1])
             self._image = view.rgb
-        return Subgoal(self._image, observation.frame.stamp_s, self.name, {"final": True})
+        return Subgoal(
+            self._image, observation.frame.stamp_s, self.name, {"final": True, LEVEL_VIEW: True}
+        )
 
     async def close(self) -> None:
         await self._oracle.close()

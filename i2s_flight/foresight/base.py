@@ -68,6 +68,11 @@ class Observation:
         return self.frame.rgb
 
 
+#: ``Subgoal.info`` key: True when the subgoal was rendered from a level camera (it travels
+#: with the info through the remote and service paths).
+LEVEL_VIEW = "level_view"
+
+
 @dataclass(frozen=True)
 class Subgoal:
     """An imagined subgoal image.
@@ -83,6 +88,13 @@ class Subgoal:
     source: str
     info: dict[str, Any] = field(default_factory=dict)
     pose_true: Pose | None = None
+
+    @property
+    def level_view(self) -> bool:
+        """The subgoal is a view from a level camera (``info["level_view"]``: a simulator
+        render at a pose along a path), not an edit of the observation that keeps its tilt.
+        A servo on a multirotor compares the current view with it at the matching tilt."""
+        return bool(self.info.get(LEVEL_VIEW))
 
     def __post_init__(self) -> None:
         rgb = self.rgb

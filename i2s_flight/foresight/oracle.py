@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from i2s_flight.foresight.base import (
+    LEVEL_VIEW,
     ForesightError,
     ForesightTimeout,
     Observation,
@@ -383,6 +384,7 @@ class OracleForesight:
             source=self.name,
             info={
                 "privileged": True,
+                LEVEL_VIEW: True,  # rendered at a level camera pose along the path
                 "waypoint": k,
                 "waypoints": len(path),
                 "final": final,

@@ -264,6 +264,12 @@ class ArmRuntime(FaultScope):
     def servo_attitude(self) -> np.ndarray | None:
         return None  # a 6-DoF solve needs no attitude
 
+    def camera_pose(self) -> np.ndarray | None:
+        return None  # the wrist camera's pose is the agent's; the servo works without it
+
+    def servo_velocity(self) -> np.ndarray | None:
+        return None  # the arm takes a camera twist at once (no carrier lag to model)
+
     def aux_frames(self) -> tuple[Frame, ...]:
         cam = self.overhead
         cfg = self.config

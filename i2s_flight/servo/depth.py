@@ -243,3 +243,102 @@ def depth_at_grid(
         f_prev = check_flow("flow current->previous", flow(current.rgb, previous.rgb), h, w)
         m = np.linalg.norm(grid.sample(f_prev.uv_px).astype(np.float64), axis=1)
     return proxy(grid.n, m, depth_true)
+
+
+def motion_depth(
+    x: np.ndarray,
+    y: np.ndarray,
+    flow_norm: np.ndarray,
+    c_prev_in_cur_m: np.ndarray,
+    min_parallax: float = 0.02,
+    z_range_m: tuple[float, float] = (0.2, 30.0),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Metric depth along the optical axis from de-rotated flow and a known camera translation.
+
+    ``x``, ``y`` (N,): normalised coordinates in the current camera; ``flow_norm`` (N, 2): the
+    flow current -> previous in normalised units, with the rotation between the two cameras
+    removed; ``c_prev_in_cur_m`` (3,): the previous camera's centre in the current camera's
+    frame (from the autopilot's position estimate: a VIO or GPS drone knows it). A point at
+    depth Z moves by ``(x c_z - c_x, y c_z - c_y) / (Z - c_z)``, so per point
+    ``s = 1 / (Z - c_z)`` is the least-squares scale of that direction ``a`` onto the flow.
+    Points whose ``|a|`` is under ``min_parallax`` (near the focus of expansion, or too little
+    motion) or whose depth falls outside ``z_range_m`` are not observed.
+    Returns (depth_m (N,), observed (N,) bool); unobserved depths are NaN.
+    """
+    c = np.asarray(c_prev_in_cur_m, dtype=np.float64).reshape(3)
+    f = np.asarray(flow_norm, dtype=np.float64)
+    a = np.stack([x * c[2] - c[0], y * c[2] - c[1]], axis=1)
+    aa = np.einsum("ij,ij->i", a, a)
+    ok = aa > min_parallax**2
+    s = np.where(ok, np.einsum("ij,ij->i", a, f) / np.where(ok, aa, 1.0), np.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = c[2] + 1.0 / s
+    ok &= np.isfinite(z) & (z > z_range_m[0]) & (z < z_range_m[1])
+    return np.where(ok, z, np.nan), ok
+
+
+@dataclass
+class MotionDepth:
+    """Metric depth from the flow between a past frame and the current one and the camera
+    motion between them (the autopilot's attitude and position: :func:`motion_depth`), as a
+    running per-point estimate: each new frame pair moves it ``gain`` of the way.
+
+    Why: the flow proxies ``Z = f(|F(I_t, I_{t-1})|)`` measure speed as much as depth. At the
+    servo's 30 Hz the camera moves 3-15 mm between frames, a flow of 0.1-0.5 px, near the flow's
+    noise, so in the door world their median depth wandered from 1.3 to 16.5 (true 3.4 m)
+    and with it the servo's gain. This estimate stayed within 10% of the true median.
+
+    Called by the controller with :meth:`update`; ``__call__`` (the :class:`DepthProxy`
+    protocol, without motion) gives the last estimate or ``fallback_m``.
+    """
+
+    fallback_m: float = 3.0
+    gain: float = 0.3
+    min_parallax: float = 0.02
+    min_observed: float = 0.1  # share of grid points that must be observed for an update
+    name = "motion"
+    needs_flow = True
+    needs_motion = True
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.fallback_m) and self.fallback_m > 0):
+            raise ValueError(f"motion.fallback_m: expected finite and > 0, got {self.fallback_m}")
+        if not 0 < self.gain <= 1:
+            raise ValueError(f"motion.gain: expected in (0, 1], got {self.gain}")
+        if not 0 <= self.min_observed <= 1:
+            raise ValueError(f"motion.min_observed: expected in [0, 1], got {self.min_observed}")
+        self._z: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._z = None
+
+    def __call__(
+        self, n: int, m_px: np.ndarray | None = None, depth_true_m: np.ndarray | None = None
+    ) -> np.ndarray:
+        _check_n(self.name, n)
+        if self._z is not None and self._z.shape == (n,):
+            return self._z.copy()
+        return np.full(n, self.fallback_m)
+
+    def update(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        flow_norm: np.ndarray,
+        c_prev_in_cur_m: np.ndarray,
+    ) -> np.ndarray:
+        """A new estimate from de-rotated flow (current -> past frame, normalised units) and
+        the past camera centre in the current frame; unobserved points keep their estimate
+        (or take the observed median)."""
+        n = int(np.asarray(x).shape[0])
+        prior = self(n)
+        z, ok = motion_depth(x, y, flow_norm, c_prev_in_cur_m, self.min_parallax)
+        if ok.sum() >= max(8, int(self.min_observed * n)):
+            z = np.where(ok, z, float(np.median(z[ok])))
+            if self._z is not None and self._z.shape == (n,):
+                z = np.where(ok, prior + self.gain * (z - prior), prior)
+            self._z = z
+        return self(n)
+
+
+DEPTH_PROXIES.register("motion")(MotionDepth)

@@ -37,7 +37,13 @@ Departures from the upstream code, on purpose (method.md lists the quirks):
   depth proxy translation is weakly observed and the undamped fit drifts along it;
 - upstream's default depth formula is ``depth="rtvs"``: it squeezes depth into (0, 0.3] and
   saturates on sub-pixel flows; in the door world it failed 5 of 8 multirotor runs, "dfvs" 1;
-- a seeded numpy Generator for initialisation, noise and dropout: same seed, same output.
+- a seeded numpy Generator for initialisation, noise and dropout: same seed, same output;
+- on a multirotor (docs/method.md "A quadrotor is a 4-DoF camera carrier", issue 15): the
+  target flow is de-rotated by the tilt between the current camera and the goal
+  (``R_cur_goal``), the depth flow by the attitude change (``R_prev_cur``), and the error is
+  judged on the image re-projected to the goal's tilt (``level_error``); depth can be metric
+  from the camera motion (``depth="motion"``), and the horizon can model the vehicle's
+  velocity lag (``vehicle_tau_s``). docs/results.md has what each changed in flight.
 """
 
 from __future__ import annotations
@@ -50,9 +56,10 @@ import numpy as np
 from i2s_flight.flow.base import FLOW_ESTIMATORS, FlowEstimator
 from i2s_flight.flow.checks import check_flow
 from i2s_flight.frames import derotate_flow_at
+from i2s_flight.servo.attitude import check_rotation, levelled
 from i2s_flight.servo.base import CONTROLLERS, ServoObservation, ServoOutput
 from i2s_flight.servo.common import cap_translation, check_observation, finish_output
-from i2s_flight.servo.depth import DepthProxy, depth_at_grid
+from i2s_flight.servo.depth import DepthProxy, MotionDepth, depth_at_grid
 from i2s_flight.servo.directional_net import (
     NOISE_DIM,
     Adam,
@@ -61,6 +68,7 @@ from i2s_flight.servo.directional_net import (
 )
 from i2s_flight.servo.directional_net import blas_threads as limit_blas_threads
 from i2s_flight.servo.dof import DofSpec
+from i2s_flight.servo.horizon import carry_on
 from i2s_flight.servo.interaction import SampleGrid, interaction_matrix
 from i2s_flight.servo.pipeline import ServoPipeline
 from i2s_flight.servo.prealign import PhaseAlignedFlow
@@ -83,17 +91,6 @@ def fast_photometric_error(a_rgb: np.ndarray, b_rgb: np.ndarray) -> float:
     return float(cv2.norm(a_rgb, b_rgb, cv2.NORM_L2SQR)) / (a_rgb.shape[0] * a_rgb.shape[1])
 
 
-def _check_rotation(name: str, R: np.ndarray | None) -> np.ndarray | None:
-    if R is None:
-        return None
-    R = np.asarray(R, dtype=np.float64)
-    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-        raise ValueError(f"{name}: expected a finite 3x3 rotation matrix, got shape {R.shape}")
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
-        raise ValueError(f"{name}: not a proper rotation matrix (R^T R != I or det < 0)")
-    return R
-
-
 class RTVS:
     """RTVS controller; ``step`` returns a twist in the frame of ``dof`` ("camera" for
     ``camera6``, "body_frd" with ``w = (0, 0, yaw_rate)`` for ``multirotor4``).
@@ -113,14 +110,21 @@ class RTVS:
     proxy to this median (the proxies are relative); ``flow`` a flow estimator name or instance
     (DIS medium) with ``flow_kw``; ``prealign`` the phase-correlation aid for the target flow;
     ``dof`` a :class:`DofSpec` or "camera6" / "multirotor4"; ``seed`` of the numpy Generator;
-    ``blas_threads`` numpy's OpenBLAS threads during the network step (1; None: as is).
+    ``blas_threads`` numpy's OpenBLAS threads during the network step (1; None: as is);
+    ``vehicle_tau_s`` the carrier's velocity time constant for the horizon model
+    (:mod:`horizon`; None: the camera takes the command at once, as upstream);
+    ``level_error``: with ``R_cur_goal`` the photometric error is taken on the current image
+    re-projected to the goal's tilt (:mod:`attitude`); ``depth_baseline_steps``: how many
+    frames back the caller takes ``obs.previous`` from for the depth (a hint to the skill).
 
     Extra, optional inputs of :meth:`step` (from the autopilot attitude; keyword-only, so the
     ``Controller`` protocol still holds): ``R_prev_cur`` de-rotates the depth flow by the
     camera rotation between the previous and the current frame; ``R_cur_goal`` de-rotates the
     target flow by a rotation of the goal camera relative to the current one that the DoF
     cannot command (a multirotor's tilt); ``R_level_body`` is the current roll/pitch for the
-    4-DoF Jacobian.
+    4-DoF Jacobian; ``c_prev_in_cur_m`` the previous frame's camera centre in the current
+    camera frame (for ``depth="motion"``); ``q_now`` the carrier's current velocity in the DoF
+    (for ``vehicle_tau_s``).
     """
 
     name = "rtvs"
@@ -158,6 +162,9 @@ class RTVS:
         dof: DofSpec | str = "camera6",
         seed: int | None = 0,
         blas_threads: int | None = 1,
+        vehicle_tau_s: float | None = None,
+        level_error: bool = True,
+        depth_baseline_steps: int = 1,
     ) -> None:
         def positive(name: str, x: float | None, allow_none: bool = False) -> None:
             if x is None and allow_none:
@@ -174,6 +181,14 @@ class RTVS:
         positive("max_speed_m_s", max_speed_m_s, allow_none=True)
         positive("max_rate_rad_s", max_rate_rad_s, allow_none=True)
         positive("depth_median_m", depth_median_m, allow_none=True)
+        positive("vehicle_tau_s", vehicle_tau_s, allow_none=True)
+        if int(depth_baseline_steps) != depth_baseline_steps or depth_baseline_steps < 1:
+            raise ValueError(
+                f"RTVS.depth_baseline_steps: expected an integer >= 1, got {depth_baseline_steps}"
+            )
+        self.vehicle_tau_s = None if vehicle_tau_s is None else float(vehicle_tau_s)
+        self.level_error = bool(level_error)
+        self.depth_baseline_steps = int(depth_baseline_steps)
         if not np.isfinite(init_mu):
             raise ValueError(f"RTVS.init_mu: expected finite, got {init_mu}")
         if int(iterations) != iterations or iterations < 0:
@@ -254,6 +269,9 @@ class RTVS:
         self.mu = np.full(NOISE_DIM, self.init_mu)
         self.sigma = np.full(NOISE_DIM, self.init_sigma)
         self.n_steps = 0
+        reset_depth = getattr(self.pipeline.depth, "reset", None)
+        if callable(reset_depth):
+            reset_depth()
 
     @property
     def flow(self) -> FlowEstimator:
@@ -272,7 +290,11 @@ class RTVS:
     # -- the pieces of a step ---------------------------------------------------------------------
 
     def depth_at(
-        self, obs: ServoObservation, grid: SampleGrid, R_prev_cur: np.ndarray | None
+        self,
+        obs: ServoObservation,
+        grid: SampleGrid,
+        R_prev_cur: np.ndarray | None,
+        c_prev_in_cur_m: np.ndarray | None = None,
     ) -> np.ndarray:
         """Depth (N,) at the grid for the current frame; see :mod:`depth`."""
         cur = obs.current
@@ -288,6 +310,10 @@ class RTVS:
                 )
             depth_true = grid.sample(dm).astype(np.float64)
         m = None
+        if isinstance(self.depth, MotionDepth) and obs.previous is not None:
+            if c_prev_in_cur_m is None:  # no camera motion known: the last estimate
+                return self._rescale_depth(np.asarray(self.depth(grid.n), dtype=np.float64))
+            return self._motion_depth_at(obs, grid, R_prev_cur, c_prev_in_cur_m)
         if self.depth.needs_flow and obs.previous is not None:
             h, w = cur.rgb.shape[:2]
             f_prev = check_flow(
@@ -298,6 +324,29 @@ class RTVS:
             uv = derotate_flow_at(grid.u_px, grid.v_px, uv, cur.intrinsics, R_prev_cur.T)
             m = np.linalg.norm(uv, axis=1)
         z = np.asarray(self.depth(grid.n, m, depth_true), dtype=np.float64)
+        return self._rescale_depth(z)
+
+    def _motion_depth_at(
+        self,
+        obs: ServoObservation,
+        grid: SampleGrid,
+        R_prev_cur: np.ndarray,
+        c_prev_in_cur_m: np.ndarray,
+    ) -> np.ndarray:
+        """:class:`~i2s_flight.servo.depth.MotionDepth` from the de-rotated flow to the past
+        frame and the camera motion since."""
+        assert obs.previous is not None
+        cur = obs.current
+        h, w = cur.rgb.shape[:2]
+        f_prev = check_flow(
+            "flow current->previous", self.pipeline.depth_flow(cur.rgb, obs.previous.rgb), h, w
+        )
+        uv = grid.sample(f_prev.uv_px).astype(np.float64)
+        uv = derotate_flow_at(grid.u_px, grid.v_px, uv, cur.intrinsics, R_prev_cur.T)
+        K = cur.intrinsics
+        depth = self.depth
+        assert isinstance(depth, MotionDepth)
+        z = depth.update(grid.x, grid.y, uv / np.array([K.fx, K.fy]), c_prev_in_cur_m)
         return self._rescale_depth(z)
 
     def motion_scale(self) -> np.ndarray:
@@ -360,12 +409,14 @@ class RTVS:
         R_prev_cur: np.ndarray | None = None,
         R_cur_goal: np.ndarray | None = None,
         R_level_body: np.ndarray | None = None,
+        c_prev_in_cur_m: np.ndarray | None = None,
+        q_now: np.ndarray | None = None,
     ) -> ServoOutput:
         t0 = time.perf_counter()
         check_observation(obs)
-        R_prev_cur = _check_rotation("R_prev_cur", R_prev_cur)
-        R_cur_goal = _check_rotation("R_cur_goal", R_cur_goal)
-        R_level_body = _check_rotation("R_level_body", R_level_body)
+        R_prev_cur = check_rotation("R_prev_cur", R_prev_cur)
+        R_cur_goal = check_rotation("R_cur_goal", R_cur_goal)
+        R_level_body = check_rotation("R_level_body", R_level_body)
         cur = obs.current
         K = cur.intrinsics
         grid = self.pipeline.grid_for(K)
@@ -380,19 +431,28 @@ class RTVS:
 
         # 2. depth at the grid (its flow time counts as depth)
         t = time.perf_counter()
-        z = self.depth_at(obs, grid, R_prev_cur)
+        c_prev = None if c_prev_in_cur_m is None else np.asarray(c_prev_in_cur_m, dtype=np.float64)
+        if c_prev is not None and (c_prev.shape != (3,) or not np.all(np.isfinite(c_prev))):
+            raise ValueError(f"c_prev_in_cur_m: expected a finite 3-vector, got {c_prev}")
+        z = self.depth_at(obs, grid, R_prev_cur, c_prev)
         t_depth = time.perf_counter() - t
 
         # 3. interaction matrix in the commandable DoF, reduced to the quadratic model
         t = time.perf_counter()
         G, b, c = self.quadratic_model(f_star, grid, z, R_level_body)
-        pe = fast_photometric_error(cur.rgb, obs.goal_rgb)
-        H = self.horizon_for(pe)
+        pe = pe_raw = fast_photometric_error(cur.rgb, obs.goal_rgb)
+        if R_cur_goal is not None and self.level_error:  # the tilt is not the servo's error
+            pe = fast_photometric_error(levelled(cur.rgb, K, R_cur_goal), obs.goal_rgb)
+        H = H0 = self.horizon_for(pe)
+        c_px2 = c
+        if self.vehicle_tau_s is not None and q_now is not None:
+            q_now = self.dof.check_q(np.asarray(q_now, dtype=np.float64))
+            a_now = q_now * self.dt_s / self.motion_scale()
+            b, c, H = carry_on(G, b, c, H, self.dt_s, self.vehicle_tau_s, a_now)
         if self.damping > 0:  # Levenberg-Marquardt's diagonal damping of the fit
             G = G + self.damping * np.diag(np.diag(G))
-        c_px2 = c
-        if self.normalise_loss and c > 0:  # the loss of not moving is 1: see the class doc
-            G, b, c = G / c, b / c, 1.0
+        if self.normalise_loss and c_px2 > 0:  # the loss of not moving is 1: see the class doc
+            G, b, c = G / c_px2, b / c_px2, c / c_px2
         loss = QuadraticLoss(G, b, c, H)
         t_inter = time.perf_counter() - t
 
@@ -417,13 +477,15 @@ class RTVS:
             loss_lsq = float("nan")
         info.update(
             {
-                "horizon": H,
+                "horizon": H0,
+                "horizon_effective": H,
                 "loss_zero": loss.c,
                 "loss_lsq": loss_lsq,
                 "n_points": float(grid.n),
                 "flow_goal_rms_px": float(np.sqrt(c_px2 / grid.n)),
                 "depth_median": float(np.median(z)),
                 "step": float(self.n_steps),
+                "pe_raw": pe_raw,
             }
         )
         timings = {"flow": t_flow, "depth": t_depth, "interaction": t_inter, "optimisation": t_opt}
