@@ -37,6 +37,10 @@ class EpisodeRecord:
     pe_per_step: list[float] = field(default_factory=list)
     speed_m_s: list[float] = field(default_factory=list)
     rot_speed_rad_s: list[float] = field(default_factory=list)
+    # per subgoal: i2s_flight.servo.metrics.SubgoalServo.to_json(); [] for records written
+    # before it existed (the report then reads the run's flight log, if it is still there)
+    servo: list[dict[str, Any]] = field(default_factory=list)
+    eps_phi: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -71,23 +75,53 @@ def read_record(path: Path) -> EpisodeRecord | None:
         return None
 
 
-def _servo_series(flight_log: Path) -> tuple[list[float], list[float], list[float]]:
-    pe, v, w = [], [], []
+def servo_log_records(flight_log: Path) -> list[dict[str, Any]]:
+    """The ``servo`` records of a flight log ([] when it is gone; a torn last line of a
+    killed flight is skipped)."""
+    out = []
     try:
         with open(flight_log, encoding="utf-8") as f:
             for line in f:
                 if '"kind":"servo"' not in line:
                     continue
                 try:
-                    d = json.loads(line)
+                    out.append(json.loads(line))
                 except ValueError:
-                    continue  # a torn last line of a killed flight
-                pe.append(float(d.get("photometric_error", float("nan"))))
-                v.append(float(d.get("speed_m_s", float("nan"))))
-                w.append(float(d.get("rot_speed_rad_s", float("nan"))))
+                    continue
     except OSError:
         pass
+    return out
+
+
+def _servo_series(records: list[dict[str, Any]]) -> tuple[list[float], list[float], list[float]]:
+    nan = float("nan")
+    pe = [float(d.get("photometric_error", nan)) for d in records]
+    v = [float(d.get("speed_m_s", nan)) for d in records]
+    w = [float(d.get("rot_speed_rad_s", nan)) for d in records]
     return pe, v, w
+
+
+def servo_figures(records: list[dict[str, Any]], eps_phi: float) -> list[dict[str, Any]]:
+    """Per-subgoal convergence figures (:mod:`i2s_flight.servo.metrics`) of servo records."""
+    from i2s_flight.servo.metrics import from_servo_records
+
+    usable = [r for r in records if {"subgoal", "photometric_error", "v_m_s", "t_s"} <= set(r)]
+    return [s.to_json() for s in from_servo_records(usable, eps_phi)]
+
+
+def mission_eps_phi(mission_file: str | None, default: float = 650.0) -> float:
+    """The imagine-servo step's ``eps_phi`` of a mission file (the schema's default when the
+    file or the step is missing)."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(str(mission_file)).read_text(encoding="utf-8"))
+        for step in data.get("steps", []):
+            if step.get("skill") == "imagine_servo":
+                return float(step.get("eps_phi", default))
+    except (OSError, ValueError, AttributeError, TypeError, yaml.YAMLError):
+        pass
+    return default
 
 
 def _record_from_run(
@@ -112,7 +146,9 @@ def _record_from_run(
             subgoals = (step.get("data") or {}).get("subgoals")
     if not error and not success:
         error = str(summary.get("failure") or (summary.get("report") or {}).get("failure") or "")
-    pe, v, w = _servo_series(run_dir / "flight.jsonl") if run_dir else ([], [], [])
+    log = servo_log_records(run_dir / "flight.jsonl") if run_dir else []
+    pe, v, w = _servo_series(log)
+    eps_phi = mission_eps_phi(summary.get("file"))
     return EpisodeRecord(
         method=method_key,
         seed=seed,
@@ -127,6 +163,8 @@ def _record_from_run(
         pe_per_step=pe,
         speed_m_s=v,
         rot_speed_rad_s=w,
+        servo=servo_figures(log, eps_phi),
+        eps_phi=eps_phi,
     )
 
 

@@ -18,8 +18,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from evaluation.episodes import EpisodeRecord
+from evaluation.episodes import EpisodeRecord, servo_figures, servo_log_records
 from evaluation.stats import tally
+from i2s_flight.servo.metrics import ServoSummary, SubgoalServo
+from i2s_flight.servo.metrics import summarise as summarise_servo
+
+#: The schema's default, for records written before they kept the mission's eps_phi.
+DEFAULT_EPS_PHI = 650.0
 
 
 @dataclass(frozen=True)
@@ -34,6 +39,7 @@ class MethodRow:
     crashed: int  # the episode itself failed to run (error, timeout)
     mean_time_to_cross_s: float | None
     mean_subgoals: float | None
+    servo: ServoSummary | None = None  # the subgoals' convergence (issue 15)
 
     @property
     def rate(self) -> float:
@@ -49,6 +55,7 @@ def summarise(records: Sequence[EpisodeRecord], specs: dict[str, str]) -> list[M
         ok = [r for r in recs if r.success]
         times = [r.time_to_cross_s for r in ok if r.time_to_cross_s is not None]
         subgoals = [r.subgoals for r in recs if r.subgoals is not None]
+        flights = [f for f in (record_servo(r) for r in recs) if f]
         rows.append(
             MethodRow(
                 method=key,
@@ -56,9 +63,32 @@ def summarise(records: Sequence[EpisodeRecord], specs: dict[str, str]) -> list[M
                 **tally(recs),
                 mean_time_to_cross_s=statistics.mean(times) if times else None,
                 mean_subgoals=statistics.mean(subgoals) if subgoals else None,
+                servo=summarise_servo(flights) if flights else None,
             )
         )
     return rows
+
+
+def record_servo(rec: EpisodeRecord) -> list[SubgoalServo]:
+    """An episode's per-subgoal figures: from its record, or for a record written before
+    they were kept, from its run's flight log where that is still on disk."""
+    eps_phi = rec.eps_phi if rec.eps_phi is not None else DEFAULT_EPS_PHI
+    if rec.servo:
+        return [SubgoalServo(**{**d, **_nan_for_none(d)}) for d in rec.servo]
+    if rec.run_dir and (Path(rec.run_dir) / "flight.jsonl").is_file():
+        log = servo_log_records(Path(rec.run_dir) / "flight.jsonl")
+        return [SubgoalServo(**{**d, **_nan_for_none(d)}) for d in servo_figures(log, eps_phi)]
+    return []
+
+
+def _nan_for_none(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: math.nan for k, v in d.items() if v is None}
+
+
+def _row_json(r: MethodRow) -> dict[str, Any]:
+    d = {**r.__dict__, "rate": r.rate}
+    d["servo"] = r.servo.to_json() if r.servo is not None else None
+    return d
 
 
 def fmt_value(x: float | None, digits: int = 1) -> str:
@@ -79,6 +109,25 @@ def markdown_table(rows: Sequence[MethodRow], seeds: Sequence[int]) -> str:
             f"{r.ci_low:.2f}-{r.ci_high:.2f} | {r.collisions} | {r.crashed} | "
             f"{fmt_value(r.mean_time_to_cross_s)} | {fmt_value(r.mean_subgoals)} |"
         )
+    servo = [r for r in rows if r.servo is not None and r.servo.subgoals]
+    if servo:
+        lines += [
+            "",
+            "Servo convergence per subgoal (all episodes; eps_phi from the mission; speed jump:",
+            "the commanded velocity between two control steps, before the governor's slew):",
+            "",
+            "| method | subgoals | reached eps_phi | final PE (median) | rise/fall (median) "
+            "| max speed jump (m/s) | servo time per flight (s, sim) |",
+            "|--------|----------|-----------------|-------------------|--------------------"
+            "|----------------------|--------------------------------|",
+        ]
+        for r in servo:
+            s = r.servo
+            assert s is not None
+            lines.append(
+                f"| {r.spec} | {s.subgoals} | {s.reached_share:.0%} | {s.median_final_pe:.0f} | "
+                f"{s.median_rise_fall:.2f} | {s.max_speed_jump_m_s:.2f} | {s.mean_servo_s:.1f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -99,7 +148,7 @@ def write_results(
     data: dict[str, Any] = {
         "seeds": list(seeds),
         "methods": specs,
-        "summary": [{**r.__dict__, "rate": r.rate} for r in rows],
+        "summary": [_row_json(r) for r in rows],
         "episodes": [r.to_json() for r in records],
     }
     if ablation is not None:

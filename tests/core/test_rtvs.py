@@ -404,3 +404,49 @@ def test_blas_threads_limits_and_restores() -> None:
         setter(before)  # type: ignore[operator]
     with pytest.raises(ValueError, match="blas_threads"):
         RTVS(blas_threads=0)
+
+
+def test_level_error_judges_the_view_at_the_goals_tilt() -> None:
+    """The goal seen from the same place by a camera pitched 1.5 deg: a multirotor cannot
+    command that tilt, so with ``R_cur_goal`` the error is the levelled view's (near 0)."""
+    from i2s_flight.frames import rotation_homography
+    from tests.core.kinematic_sim import so3_exp
+
+    goal = frame_at(np.zeros(3), K=K)
+    R_cur_goal = so3_exp(np.array([np.radians(1.5), 0.0, 0.0]))
+    import cv2
+
+    H = rotation_homography(K, R_cur_goal)
+    cur_rgb = cv2.warpPerspective(goal.rgb, H, (K.width, K.height), flags=cv2.INTER_LINEAR)
+    obs = ServoObservation(Frame(cur_rgb, 0.0, K), goal.rgb)
+    out = RTVS(depth="constant").step(obs, R_cur_goal=R_cur_goal)
+    assert out.info["pe_raw"] > 500
+    assert out.photometric_error < 0.2 * out.info["pe_raw"]
+    off = RTVS(depth="constant", level_error=False).step(obs, R_cur_goal=R_cur_goal)
+    assert off.photometric_error == off.info["pe_raw"] == out.info["pe_raw"]
+
+
+def test_motion_depth_and_vehicle_lag_options() -> None:
+    first, second = _room_obs()
+    true_median = float(np.median(second.current.depth_m))
+    ctrl = RTVS(depth="motion", depth_kw={"fallback_m": 2.0}, seed=1)
+    assert ctrl.step(second).info["depth_median"] == 2.0  # no camera motion given: the prior
+    # the previous camera centre in the current camera frame (the renders' poses)
+    from tests.core.kinematic_sim import so3_exp
+
+    R_cur = so3_exp(np.array([0.0, 0.02, 0.0]))
+    c_prev = R_cur.T @ (np.array([0.03, 0.0, 0.0]) - np.array([0.06, -0.02, 0.04]))
+    out = ctrl.step(second, R_prev_cur=R_cur, c_prev_in_cur_m=c_prev)
+    assert abs(out.info["depth_median"] - true_median) < 0.3 * true_median
+    with pytest.raises(ValueError, match="c_prev_in_cur_m"):
+        ctrl.step(second, R_prev_cur=R_cur, c_prev_in_cur_m=np.array([np.nan, 0, 0]))
+    # the horizon model with the vehicle's lag shortens the effective horizon
+    lag = RTVS(vehicle_tau_s=0.65, adaptive_horizon=False, dof="multirotor4", seed=2)
+    out = lag.step(second, q_now=np.array([0.2, 0.0, 0.0, 0.0]))
+    assert out.info["horizon"] == 10.0 and 0 < out.info["horizon_effective"] < 10.0
+    still = RTVS(vehicle_tau_s=0.65, adaptive_horizon=False, dof="multirotor4", seed=2)
+    assert still.step(second).info["horizon_effective"] == 10.0  # no velocity: plain model
+    with pytest.raises(ValueError, match="vehicle_tau_s"):
+        RTVS(vehicle_tau_s=0.0)
+    with pytest.raises(ValueError, match="depth_baseline_steps"):
+        RTVS(depth_baseline_steps=0)
