@@ -43,17 +43,17 @@ if __package__ in (None, ""):  # run as a script: make ``benchmarks`` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.metrics import Metric, add_json_option, write_json
+from i2s_flight.app.embedded_sitl import INSTANCES_ENV, EmbeddedSitl, SitlOptions
+from i2s_flight.app.runtime import FlightRuntime, RuntimeConfig
 from i2s_flight.autopilot import Autopilot, open_autopilot
 from i2s_flight.camera import CAMERAS, Camera
 from i2s_flight.foresight.base import Observation, Subgoal
 from i2s_flight.frames import CameraMount
 from i2s_flight.link.config import ZenohSettings, open_session
-from i2s_flight.runtime import FlightRuntime, RuntimeConfig
 from i2s_flight.safety import SafetyLimits
 from i2s_flight.servo.base import CONTROLLERS, Controller, ServoObservation
 from i2s_flight.servo.dof import DofSpec, body_command_from_twist
 from i2s_flight.types import BodyVelocityCommand, Intrinsics, Twist
-from mission_skills.embedded_sitl import INSTANCES_ENV, EmbeddedSitl, SitlOptions
 
 RATES_HZ = (20.0, 50.0)
 LIMITS = SafetyLimits(max_speed_xy_m_s=0.3, max_alt_m=3.0)

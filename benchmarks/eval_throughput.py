@@ -38,7 +38,7 @@ if __package__ in (None, ""):  # run as a script: make ``benchmarks`` importable
 from benchmarks.metrics import Metric, add_json_option, write_json
 
 INSTANCES_ENV, DEFAULT_INSTANCES = "I2S_SITL_INSTANCES", "230-239"
-CLI = "from i2s_flight.cli import main; main()"
+CLI = "from i2s_flight.app.cli import main; main()"
 
 
 @dataclass(frozen=True)

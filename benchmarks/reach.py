@@ -6,7 +6,7 @@ and the paper's two baselines, through the same machinery as ``i2s-flight missio
     .venv/bin/python benchmarks/reach.py ... --json reach.json      # headline metrics too
 
 One simulated agent process per task (``i2s-flight agent xarm --sim``), reset between
-episodes; each episode is ``mission_skills.fly.fly`` on ``reach_<task>.yaml`` connected to
+episodes; each episode is ``i2s_flight.app.fly.fly`` on ``reach_<task>.yaml`` connected to
 it (``--connect``), with the method's foresight and controller. Prints a Markdown table:
 success (3 cm / 0.03, no collision, judged right after imagine_servo), the mean linear and
 rotation errors, and the mean wall time per episode.
@@ -28,8 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.metrics import Metric, add_json_option, write_json  # noqa: E402
-from mission_skills.embedded_agent import EmbeddedAgent, agent_options  # noqa: E402
-from mission_skills.fly import FlyOptions, fly  # noqa: E402
+from i2s_flight.app.embedded_agent import EmbeddedAgent, agent_options  # noqa: E402
+from i2s_flight.app.fly import FlyOptions, fly  # noqa: E402
 from mission_skills.schema import MISSIONS_DIR, load_mission  # noqa: E402
 
 TASKS = ("red_cube", "charger", "window", "sorter_round", "stack_top")

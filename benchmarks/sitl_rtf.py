@@ -33,9 +33,9 @@ from benchmarks.metrics import Metric, add_json_option, write_json
 def measure(
     sim_seconds: float, width: int, camera: bool, port: int, instance: int | None = None
 ) -> dict[str, float]:
+    from i2s_flight.app.embedded_sitl import free_instance
     from i2s_flight.link import keys
     from i2s_flight.link.config import ZenohSettings, open_session
-    from mission_skills.embedded_sitl import free_instance
     from sitl.camera import CameraSpec
     from sitl.sim import SimConfig, Simulator
 

@@ -19,7 +19,7 @@ from typing import Any
 
 #: What an episode's wall time may reach before it is killed and recorded as a failure.
 DEFAULT_EPISODE_TIMEOUT_S = 1200.0
-_CLI = "from i2s_flight.cli import main; main()"
+_CLI = "from i2s_flight.app.cli import main; main()"
 
 
 @dataclass

@@ -16,7 +16,7 @@ from typing import Any
 
 from evaluation.episodes import MissionRun, run_mission_process, write_json_atomic
 from evaluation.stats import quat_chord_to_deg
-from mission_skills.embedded_agent import PORTS_ENV as AGENT_PORTS_ENV
+from i2s_flight.app.embedded_agent import PORTS_ENV as AGENT_PORTS_ENV
 
 #: Reach episodes take seconds of wall time each; one that hangs is cut short here.
 DEFAULT_REACH_TIMEOUT_S = 300.0

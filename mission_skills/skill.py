@@ -9,8 +9,8 @@ runner then makes the robot safe (``rt.safe_end()``: the drone holds and lands, 
 stops).
 
 :class:`RobotRuntime` is the surface that robot-agnostic skills (``imagine_servo``) and the
-runner use; :class:`~i2s_flight.runtime.FlightRuntime` (a multirotor over MAVLink) and
-:class:`~i2s_flight.robot.arm_runtime.ArmRuntime` (an arm agent over Zenoh) implement it.
+runner use; :class:`~i2s_flight.app.runtime.FlightRuntime` (a multirotor over MAVLink) and
+:class:`~i2s_flight.app.arm_runtime.ArmRuntime` (an arm agent over Zenoh) implement it.
 Arm-only skills (``grasp``) use :class:`ArmSurface` on top of it.
 """
 
@@ -23,8 +23,8 @@ from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
+from i2s_flight.app.flightlog import FlightLog, RunFolder
 from i2s_flight.camera.base import Camera
-from i2s_flight.flightlog import FlightLog, RunFolder
 from i2s_flight.foresight.base import Foresight
 from i2s_flight.registry import Registry
 from i2s_flight.servo.dof import DofSpec

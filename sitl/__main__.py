@@ -2,7 +2,7 @@
 
 import sys
 
-from i2s_flight.cli import main
+from i2s_flight.app.cli import main
 
 if __name__ == "__main__":
     main(["sitl", *sys.argv[1:]])

@@ -16,7 +16,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from i2s_flight.flightlog import LOG_NAME, read_log
+from i2s_flight.app.flightlog import LOG_NAME, read_log
 from soak.invariants import (
     FaultWindow,
     InvariantResult,

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from i2s_flight.flightlog import FlightLog
+from i2s_flight.app.flightlog import FlightLog
 from soak.jsonl import JsonlWriter
 from soak.proxy import LinkFaults
 from soak.schedule import Fault

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from i2s_flight.flightlog import read_log, to_jsonable
+from i2s_flight.app.flightlog import read_log, to_jsonable
 
 
 class JsonlWriter:

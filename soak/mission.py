@@ -2,7 +2,7 @@
 
 The mission is YAML like any other (validated by ``mission_skills.schema``) and flies
 through the real parts, wired as ``i2s-flight mission`` wires them
-(:func:`mission_skills.fly._fly_async`): the ``mavlink`` autopilot (here through the fault
+(:func:`i2s_flight.app.fly._fly_async`): the ``mavlink`` autopilot (here through the fault
 proxy), the ``zenoh_stream`` camera and the ``oracle`` foresight, each wrapped so the
 injector can fail it, :class:`FlightRuntime` with the lockstep camera limit, and
 ``run_mission``. The differences: the Zenoh session is shared by all missions (a
@@ -20,14 +20,14 @@ from typing import Any
 
 import numpy as np
 
+from i2s_flight.app.flightlog import RunFolder
+from i2s_flight.app.fly import LOCKSTEP_CAMERA_STALE_S, foresight_timeout_s
+from i2s_flight.app.runner import run_mission
+from i2s_flight.app.runtime import FlightFault, FlightRuntime, LinkLost, RuntimeConfig
+from i2s_flight.app.wiring import FlightEnv, build_camera, build_foresight, mount_of
 from i2s_flight.autopilot import AutopilotError, open_autopilot
-from i2s_flight.flightlog import RunFolder
-from i2s_flight.runtime import FlightFault, FlightRuntime, LinkLost, RuntimeConfig
-from mission_skills.fly import LOCKSTEP_CAMERA_STALE_S, foresight_timeout_s
-from mission_skills.runner import run_mission
 from mission_skills.schema import Mission, parse_mission
 from mission_skills.skill import SkillContext
-from mission_skills.wiring import FlightEnv, build_camera, build_foresight, mount_of
 from soak.inject import FaultTargets, Injector
 from soak.schedule import Fault
 from soak.wrappers import DelayedForesight, DropoutCamera

@@ -18,11 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from i2s_flight.app.embedded import free_tcp_port
+from i2s_flight.app.embedded_sitl import EmbeddedSitl, SitlOptions, free_instance
+from i2s_flight.app.wiring import FlightEnv, world_info
 from i2s_flight.link import keys
 from i2s_flight.link.config import ZenohSettings, open_session
-from mission_skills.embedded import free_tcp_port
-from mission_skills.embedded_sitl import EmbeddedSitl, SitlOptions, free_instance
-from mission_skills.wiring import FlightEnv, world_info
 from sitl.mavlink_px4 import MavlinkPorts
 from soak.gcs import GcsMonitor
 from soak.jsonl import JsonlWriter

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from i2s_flight.app.flightlog import RunFolder
 from i2s_flight.autopilot import AutopilotError, open_autopilot
-from i2s_flight.flightlog import RunFolder
 from soak.inject import FaultTargets, Injector
 from soak.jsonl import JsonlWriter
 from soak.memory import sample_rss

@@ -33,7 +33,7 @@ def test_the_skill_list_names_every_registered_skill() -> None:
 
 def _help(*command: str) -> str:
     proc = subprocess.run(
-        [sys.executable, "-m", "i2s_flight.cli", *command, "--help"],
+        [sys.executable, "-m", "i2s_flight.app.cli", *command, "--help"],
         capture_output=True,
         text=True,
         timeout=60,

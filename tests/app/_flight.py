@@ -1,7 +1,7 @@
 """Fly a mission in-process against the real SITL shim, the way ``i2s-flight mission`` does.
 
 The parts are the real ones, built through the same registries and wiring as
-``mission_skills.fly``: the ``mavlink`` autopilot over UDP, the ``zenoh_stream`` camera,
+``i2s_flight.app.fly``: the ``mavlink`` autopilot over UDP, the ``zenoh_stream`` camera,
 the foresight from ``wiring.build_foresight``, :class:`FlightRuntime` and
 ``run_mission``. The difference: the flight log runs on the wall clock
 (``time.monotonic``, the clock of the runtime's liveness checks and of the camera), so
@@ -22,17 +22,17 @@ from typing import Any
 
 import numpy as np
 
+from i2s_flight.app.flightlog import FlightLog, read_log
+from i2s_flight.app.fly import foresight_timeout_s
+from i2s_flight.app.runner import MissionReport, run_mission
+from i2s_flight.app.runtime import FlightFault, FlightRuntime, RuntimeConfig
+from i2s_flight.app.wiring import FlightEnv, build_camera, build_foresight, mount_of
 from i2s_flight.autopilot import AutopilotError, open_autopilot
 from i2s_flight.camera.base import Camera
-from i2s_flight.flightlog import FlightLog, read_log
 from i2s_flight.foresight.base import FORESIGHTS, Observation, Subgoal
 from i2s_flight.link.config import ZenohSettings, open_session
-from i2s_flight.runtime import FlightFault, FlightRuntime, RuntimeConfig
-from mission_skills.fly import foresight_timeout_s
-from mission_skills.runner import MissionReport, run_mission
 from mission_skills.schema import Mission, parse_mission
 from mission_skills.skill import SkillContext
-from mission_skills.wiring import FlightEnv, build_camera, build_foresight, mount_of
 from sitl.camera import CameraSpec
 from sitl.sim import SimConfig, Simulator
 

@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from i2s_flight.app.arm_runtime import ArmRuntime, ArmRuntimeConfig
+from i2s_flight.app.flightlog import FlightLog, read_log
+from i2s_flight.app.runtime import Aborted, LinkLost
 from i2s_flight.camera.base import CAMERAS, CameraTimeout
-from i2s_flight.flightlog import FlightLog, read_log
 from i2s_flight.robot.arm_link import ArmLink
-from i2s_flight.robot.arm_runtime import ArmRuntime, ArmRuntimeConfig
-from i2s_flight.runtime import Aborted, LinkLost
 from i2s_flight.safety import TwistLimits, govern_twist
 from i2s_flight.types import Twist
 from tests.app._arm import AGENT, RELAY, core_session, core_with_relay, running_agent

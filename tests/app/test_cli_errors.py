@@ -31,7 +31,7 @@ steps:
 def i2s_flight(*args: str, cwd: Path, env: dict[str, str] | None = None) -> tuple[int, str]:
     """Run the console script (as installed by ``pip install -e .``); (exit code, stderr)."""
     script = Path(sys.executable).with_name("i2s-flight")
-    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "i2s_flight.cli"]
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "i2s_flight.app.cli"]
     proc = subprocess.run(
         [*cmd, *args],
         capture_output=True,
@@ -184,9 +184,7 @@ def test_an_unknown_option_and_command_are_one_line(tmp_path: Path) -> None:
 # --- a missing optional extra ------------------------------------------------------------
 # The package is made absent the way Python spells it (None in sys.modules: its import
 # raises ModuleNotFoundError, as when it is not installed); the CLI then runs as usual.
-WITHOUT = (
-    "import sys; sys.modules[{module!r}] = None; from i2s_flight.cli import main; main({argv!r})"
-)
+WITHOUT = "import sys; sys.modules[{module!r}] = None; from i2s_flight.app.cli import main; main({argv!r})"
 
 
 def without(module: str, argv: list[str], cwd: Path) -> tuple[int, str]:

@@ -10,7 +10,7 @@ import time
 
 STRAY = (
     "import threading, time; threading.Thread(target=time.sleep, args=(600,)).start(); "
-    "from i2s_flight.cli import main; main({argv})"
+    "from i2s_flight.app.cli import main; main({argv})"
 )
 
 

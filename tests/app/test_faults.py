@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from i2s_flight.runtime import LinkLost, RuntimeConfig
+from i2s_flight.app.runtime import LinkLost, RuntimeConfig
 from tests.app._flight import (
     Flight,
     NeverForesight,

@@ -1,8 +1,8 @@
 """``i2s-flight mission`` end to end: malformed files are refused before anything is sent,
 and SIGINT during a flight in the embedded SITL holds, then lands, and exits cleanly.
 
-The CLI runs for real: typer's CliRunner on ``i2s_flight.cli.app`` in this process, or
-``python -m i2s_flight.cli`` as a child process. MAVLink instances 170-179 (UDP 14710-14719
+The CLI runs for real: typer's CliRunner on ``i2s_flight.app.cli.app`` in this process, or
+``python -m i2s_flight.app.cli`` as a child process. MAVLink instances 170-179 (UDP 14710-14719
 for the vehicle URLs; the embedded SITL is kept to 175-179 through $I2S_SITL_INSTANCES).
 """
 
@@ -23,8 +23,8 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from i2s_flight.cli import app
-from i2s_flight.flightlog import read_log
+from i2s_flight.app.cli import app
+from i2s_flight.app.flightlog import read_log
 from i2s_flight.udp_ports import px4_sitl_ports, udp_ports_free
 from tests.app._flight import is_zero
 
@@ -197,7 +197,7 @@ def test_the_console_entry_point_exits_2(tmp_path: Path, vehicle_port: socket.so
         [
             sys.executable,
             "-m",
-            "i2s_flight.cli",
+            "i2s_flight.app.cli",
             "mission",
             str(path),
             "--connect",
@@ -256,7 +256,7 @@ def test_sigint_during_a_flight_holds_then_lands_and_exits_cleanly(tmp_path: Pat
     cmd = [
         sys.executable,
         "-m",
-        "i2s_flight.cli",
+        "i2s_flight.app.cli",
         "mission",
         str(path),
         "--seed",

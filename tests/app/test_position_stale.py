@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from i2s_flight.app.flightlog import FlightLog, read_log
+from i2s_flight.app.runtime import FlightRuntime, RuntimeConfig
 from i2s_flight.autopilot import Telemetry, open_autopilot
-from i2s_flight.flightlog import FlightLog, read_log
-from i2s_flight.runtime import FlightRuntime, RuntimeConfig
 from i2s_flight.safety import SafetyLimits, govern
 from i2s_flight.types import BodyVelocityCommand, Frame, Intrinsics
 from sitl.sim import Simulator

@@ -17,11 +17,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from i2s_flight.app.flightlog import FlightLog, read_log
+from i2s_flight.app.runtime import Aborted, FlightRuntime, RuntimeConfig
 from i2s_flight.autopilot import Autopilot, open_autopilot
 from i2s_flight.camera import CAMERAS
 from i2s_flight.camera.replay import write_recording
-from i2s_flight.flightlog import FlightLog, read_log
-from i2s_flight.runtime import Aborted, FlightRuntime, RuntimeConfig
 from i2s_flight.safety import SafetyLimits
 from i2s_flight.types import BodyVelocityCommand, Frame, Intrinsics
 from sitl.sim import Simulator

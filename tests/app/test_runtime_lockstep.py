@@ -14,8 +14,8 @@ from types import SimpleNamespace
 
 import pytest
 
+from i2s_flight.app.runtime import FlightRuntime, RuntimeConfig
 from i2s_flight.camera import CAMERAS
-from i2s_flight.runtime import FlightRuntime, RuntimeConfig
 from i2s_flight.safety import SafetyLimits
 from sitl.camera import CameraSpec
 from sitl.sim import SimConfig, Simulator

@@ -99,7 +99,7 @@ def test_key_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_keys_mavlink_command_writes_a_0600_key_and_never_overwrites(tmp_path: Path) -> None:
-    from i2s_flight.cli import app
+    from i2s_flight.app.cli import app
 
     out = tmp_path / "mavlink.key"
     runner = CliRunner()

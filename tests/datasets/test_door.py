@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from i2s_flight.cli import app
+from i2s_flight.app.cli import app
 from i2s_flight.datasets import EVAL_SEED_START, DatasetError, DoorDataset, door, validate
 from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset
 

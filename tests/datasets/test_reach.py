@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from i2s_flight.cli import app
+from i2s_flight.app.cli import app
 from i2s_flight.datasets import EVAL_SEED_START, ForesightDataset, validate
 from i2s_flight.datasets.reach import ReachDatasetConfig, generate_reach_dataset
 

@@ -40,7 +40,7 @@ from i2s_flight.foresight.models import MANIFEST  # noqa: E402
 from i2s_flight.foresight.train import TrainConfig, train_foresight  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")
-CLI = [sys.executable, "-c", "from i2s_flight.cli import main; main()"]
+CLI = [sys.executable, "-c", "from i2s_flight.app.cli import main; main()"]
 SEEDS = [1000000, 1000001, 1000002]
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from evaluation.episodes import EpisodeRecord, read_record, record_path, write_record
 
-CLI = [sys.executable, "-c", "from i2s_flight.cli import main; main()"]
+CLI = [sys.executable, "-c", "from i2s_flight.app.cli import main; main()"]
 
 
 def _eval(*args: str, env_extra: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:

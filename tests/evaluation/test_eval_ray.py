@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("ray")
 
-CLI = [sys.executable, "-c", "from i2s_flight.cli import main; main()"]
+CLI = [sys.executable, "-c", "from i2s_flight.app.cli import main; main()"]
 
 
 def _eval(*args: str) -> subprocess.CompletedProcess[str]:

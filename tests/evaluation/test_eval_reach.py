@@ -17,7 +17,7 @@ import pytest
 
 from evaluation.reach_episodes import reach_record_path, read_reach_record
 
-CLI = [sys.executable, "-c", "from i2s_flight.cli import main; main()"]
+CLI = [sys.executable, "-c", "from i2s_flight.app.cli import main; main()"]
 PORTS = "18300-18399"
 
 

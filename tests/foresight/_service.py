@@ -50,13 +50,13 @@ def ip2p_options(model: Path) -> list[str]:
 
 
 class ServiceProcess:
-    """``python -m i2s_flight.cli foresight serve ARGS`` with its output collected line by
+    """``python -m i2s_flight.app.cli foresight serve ARGS`` with its output collected line by
     line (stdout and stderr together); ``served`` counts the requests it answered."""
 
     def __init__(self, args: list[str]) -> None:
         env = dict(os.environ, HF_HUB_OFFLINE="1", PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "i2s_flight.cli", "foresight", "serve", *args],
+            [sys.executable, "-m", "i2s_flight.app.cli", "foresight", "serve", *args],
             cwd=ROOT,
             env=env,
             stdout=subprocess.PIPE,

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from i2s_flight.app.embedded_agent import PORTS_ENV, AgentOptions, EmbeddedAgent
 from i2s_flight.foresight.base import ForesightError, Observation, subgoal_difference
 from i2s_flight.foresight.oracle_reach import (
     ReachFinalImage,
@@ -30,7 +31,6 @@ from i2s_flight.link import keys
 from i2s_flight.link.codec import decode_frame
 from i2s_flight.link.config import ZenohSettings, open_session
 from i2s_flight.types import Frame, Intrinsics, Pose
-from mission_skills.embedded_agent import PORTS_ENV, AgentOptions, EmbeddedAgent
 
 PORTS = "18090-18099"
 

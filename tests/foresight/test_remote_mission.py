@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 import yaml
 
-from i2s_flight.flightlog import read_log
-from mission_skills.fly import FlyOptions, fly
+from i2s_flight.app.flightlog import read_log
+from i2s_flight.app.fly import FlyOptions, fly
 from mission_skills.schema import MISSIONS_DIR
 from tests.foresight._service import ServiceProcess, endpoint, ip2p_options, tiny_model_dir
 

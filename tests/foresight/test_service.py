@@ -649,7 +649,7 @@ async def test_cli_serves_a_backend_by_name_over_tls_and_stops_on_sigterm(tmp_pa
 def test_cli_refuses_an_unknown_backend_a_bad_option_or_a_taken_port(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
-    from i2s_flight.cli import app
+    from i2s_flight.app.cli import app
 
     for args, message in (
         (["--backend", "nope"], "unknown foresight 'nope'"),

@@ -24,7 +24,7 @@ pytest.importorskip("pybullet")
 
 from typer.testing import CliRunner  # noqa: E402
 
-from i2s_flight.cli import app  # noqa: E402
+from i2s_flight.app.cli import app  # noqa: E402
 from i2s_flight.datasets import DatasetWriter, DoorDataset, ForesightDataset, write_episode  # noqa: E402
 from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
 from i2s_flight.datasets.format import read_png  # noqa: E402

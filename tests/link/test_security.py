@@ -366,7 +366,7 @@ def test_only_the_agents_frames_reach_the_core(certs: CertSet, peers: Any) -> No
 def test_certs_make_cli_writes_the_files_and_refuses_to_overwrite(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
-    from i2s_flight.cli import app
+    from i2s_flight.app.cli import app
 
     out = tmp_path / "certs"
     args = ["certs", "make", "--out", str(out), "--names", "core,agent", "--host", "10.0.0.7"]

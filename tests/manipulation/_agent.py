@@ -41,13 +41,13 @@ def endpoint(port: int) -> str:
 
 
 class AgentProcess:
-    """``python -m i2s_flight.cli agent xarm ARGS`` with its output (stdout and stderr
+    """``python -m i2s_flight.app.cli agent xarm ARGS`` with its output (stdout and stderr
     together) collected line by line."""
 
     def __init__(self, args: list[str]) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "i2s_flight.cli", "agent", "xarm", *args],
+            [sys.executable, "-m", "i2s_flight.app.cli", "agent", "xarm", *args],
             cwd=ROOT,
             env=env,
             stdout=subprocess.PIPE,

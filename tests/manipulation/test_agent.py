@@ -329,7 +329,7 @@ def test_the_agent_stops_when_its_parent_is_gone():
 
 
 def test_cli_refuses_bad_options_clearly():
-    from i2s_flight.cli import app
+    from i2s_flight.app.cli import app
 
     def run(*args: str):
         return CliRunner().invoke(app, ["agent", "xarm", *args])

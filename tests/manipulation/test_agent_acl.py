@@ -137,8 +137,8 @@ def test_an_arm_mission_checks_its_security_files(secured: dict[str, Path], tmp_
 
 
 def test_the_embedded_agent_listens_on_tls_with_its_security(secured: dict[str, Path]) -> None:
-    from mission_skills.embedded_agent import AgentOptions as EmbeddedOptions
-    from mission_skills.embedded_agent import EmbeddedAgent
+    from i2s_flight.app.embedded_agent import AgentOptions as EmbeddedOptions
+    from i2s_flight.app.embedded_agent import EmbeddedAgent
 
     agent = EmbeddedAgent(EmbeddedOptions(security=str(secured["agent"])))
     assert agent.zenoh_endpoint.startswith("tls/127.0.0.1:")
@@ -162,7 +162,7 @@ def test_a_reach_mission_flies_over_mutual_tls_and_the_acl(
 
     import yaml
 
-    from mission_skills.embedded_agent import PORTS_ENV
+    from i2s_flight.app.embedded_agent import PORTS_ENV
     from mission_skills.schema import MISSIONS_DIR
 
     data = yaml.safe_load((MISSIONS_DIR / "reach_red_cube.yaml").read_text())
@@ -170,7 +170,7 @@ def test_a_reach_mission_flies_over_mutual_tls_and_the_acl(
     mission = tmp_path / "reach_red_cube_tls.yaml"
     mission.write_text(yaml.safe_dump(data, sort_keys=False))
     res = subprocess.run(
-        [sys.executable, "-m", "i2s_flight.cli", "mission", str(mission), "--seed", "3",
+        [sys.executable, "-m", "i2s_flight.app.cli", "mission", str(mission), "--seed", "3",
          "--no-live", "--no-plots", "--out", str(tmp_path / "runs")],
         cwd=Path(__file__).resolve().parents[2],
         env=dict(os.environ, **{PORTS_ENV: "18250-18259"}),
@@ -190,7 +190,7 @@ def test_the_agent_cli_refuses_plaintext_off_loopback_and_a_bad_security_file(
 ) -> None:
     from typer.testing import CliRunner
 
-    from i2s_flight.cli import app
+    from i2s_flight.app.cli import app
 
     bad = tmp_path / "bad.yaml"
     bad.write_text("acl: {allow: [{keys: ['i2s/**'], from: [core]}]}\n")

@@ -139,7 +139,7 @@ def test_a_silent_controller_fails_in_bounded_time(silent_controller):
 
 
 def test_the_cli_reports_an_unreachable_arm():
-    from i2s_flight.cli import app
+    from i2s_flight.app.cli import app
 
     t0 = time.monotonic()
     result = CliRunner().invoke(app, ["agent", "xarm", "--ip", "127.0.0.1"])

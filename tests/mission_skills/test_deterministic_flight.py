@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 import yaml
 
-from mission_skills.fly import EXIT_INVALID, EXIT_OK, FlyOptions, fly
+from i2s_flight.app.fly import EXIT_INVALID, EXIT_OK, FlyOptions, fly
 from mission_skills.schema import MISSIONS_DIR
 
 SEED = 1000003

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from mission_skills.fly import EXIT_OK, FlyOptions, fly
+from i2s_flight.app.fly import EXIT_OK, FlyOptions, fly
 from mission_skills.schema import MISSIONS_DIR
 
 SHIPPED = MISSIONS_DIR / "door_cross.yaml"
@@ -108,7 +108,7 @@ def test_the_oracle_flies_the_paper_door_from_its_drawn_start(
 def test_every_setpoint_of_a_flight_is_logged_with_the_governor(
     shipped_runs: dict[int, dict],
 ) -> None:
-    from i2s_flight.flightlog import read_log
+    from i2s_flight.app.flightlog import read_log
 
     summary = shipped_runs[HELD_OUT[0]]
     records = read_log(Path(summary["run_dir"]) / "flight.jsonl", kinds=("setpoint",))

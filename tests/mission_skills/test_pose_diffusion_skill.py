@@ -24,15 +24,15 @@ pytest.importorskip("pybullet")
 
 from evaluation.door import method_mission  # noqa: E402
 from evaluation.methods import parse_methods  # noqa: E402
+from i2s_flight.app.flightlog import read_log  # noqa: E402
+from i2s_flight.app.fly import FlyOptions, fly  # noqa: E402
 from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
-from i2s_flight.flightlog import read_log  # noqa: E402
 from i2s_flight.policy.pose_diffusion import (  # noqa: E402
     POLICY_PRESETS,
     PolicyConfig,
     PoseDiffusionPolicy,
 )
 from i2s_flight.policy.train import PolicyTrainConfig, train_policy  # noqa: E402
-from mission_skills.fly import FlyOptions, fly  # noqa: E402
 from mission_skills.schema import (  # noqa: E402
     MISSIONS_DIR,
     MissionError,

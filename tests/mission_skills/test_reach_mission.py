@@ -27,9 +27,9 @@ from typing import Any
 import pytest
 import yaml
 
+from i2s_flight.app.embedded_agent import PORTS_ENV, EmbeddedAgent, agent_options
+from i2s_flight.app.fly import EXIT_FAILED, EXIT_INVALID, EXIT_OK, FlyOptions, fly
 from manipulation.tasks import get_task
-from mission_skills.embedded_agent import PORTS_ENV, EmbeddedAgent, agent_options
-from mission_skills.fly import EXIT_FAILED, EXIT_INVALID, EXIT_OK, FlyOptions, fly
 from mission_skills.schema import MISSIONS_DIR, MissionError, load_mission, parse_mission
 from mission_skills.schema_arm import ArmMission, Grasp
 
@@ -93,7 +93,7 @@ def test_oracle_reaches_in_at_least_8_of_10_seeds(
 def test_the_cli_starts_its_agent_and_reaches(tmp_path: Path) -> None:
     env = dict(os.environ, **{PORTS_ENV: "18070-18079"})
     mission = MISSIONS_DIR / "reach_red_cube.yaml"
-    cmd = [sys.executable, "-m", "i2s_flight.cli", "mission", str(mission), "--seed", "3"]
+    cmd = [sys.executable, "-m", "i2s_flight.app.cli", "mission", str(mission), "--seed", "3"]
     res = subprocess.run(
         [*cmd, "--no-live", "--out", str(tmp_path)],
         cwd=ROOT,
@@ -107,7 +107,7 @@ def test_the_cli_starts_its_agent_and_reaches(tmp_path: Path) -> None:
     assert s["outcome"] == "reached" and s["exit_code"] == 0
     assert s["connection"].startswith("tcp/127.0.0.1:180"), "the embedded agent's own port"
     run = Path(s["run_dir"])
-    from i2s_flight.flightlog import read_log
+    from i2s_flight.app.flightlog import read_log
 
     records = read_log(run / "flight.jsonl")
     kinds = {r["kind"] for r in records}
@@ -127,7 +127,7 @@ def test_sigint_during_the_servo_stops_the_arm_and_exits_1(tmp_path: Path) -> No
     data["safety"]["max_rate_rad_s"] = 0.1
     mission = tmp_path / "reach_window_slow.yaml"
     mission.write_text(yaml.safe_dump(data, sort_keys=False))
-    cmd = [sys.executable, "-m", "i2s_flight.cli", "mission", str(mission), "--seed", "1"]
+    cmd = [sys.executable, "-m", "i2s_flight.app.cli", "mission", str(mission), "--seed", "1"]
     proc = subprocess.Popen(
         [*cmd, "--no-live", "--no-plots", "--out", str(tmp_path / "runs")],
         cwd=ROOT,

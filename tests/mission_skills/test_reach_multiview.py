@@ -22,7 +22,7 @@ from i2s_flight.foresight.models import read_manifest  # noqa: E402
 from i2s_flight.foresight.train import TrainConfig, train_foresight  # noqa: E402
 from mission_skills.schema import MISSIONS_DIR  # noqa: E402
 
-CLI = "from i2s_flight.cli import main; main()"
+CLI = "from i2s_flight.app.cli import main; main()"
 
 
 def _mission(tmp: Path, model_dir: Path) -> Path:

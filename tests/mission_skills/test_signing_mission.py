@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from i2s_flight.app.cli import app
+from i2s_flight.app.flightlog import read_log
 from i2s_flight.autopilot.signing import load_key_file, write_key_file
-from i2s_flight.cli import app
-from i2s_flight.flightlog import read_log
 from mission_skills.schema import Mission, MissionError, parse_mission
 
 HEX_KEY = bytes(range(1, 33)).hex()
@@ -98,7 +98,7 @@ def test_the_mavsdk_backend_with_signing_is_refused(tmp_path: Path) -> None:
 def test_the_embedded_sitl_gets_the_key_file_never_the_key(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from mission_skills.embedded_sitl import EmbeddedSitl, SitlOptions
+    from i2s_flight.app.embedded_sitl import EmbeddedSitl, SitlOptions
 
     monkeypatch.setenv("I2S_SITL_INSTANCES", "206-209")
     key = write_key_file(tmp_path / "k.hex")

@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from mission_skills.fly import EXIT_FAILED, EXIT_INVALID, EXIT_OK, FlyOptions, fly
+from i2s_flight.app.fly import EXIT_FAILED, EXIT_INVALID, EXIT_OK, FlyOptions, fly
 
 HOP = """\
 name: hop

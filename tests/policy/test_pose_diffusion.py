@@ -19,7 +19,7 @@ pytest.importorskip("pybullet")
 
 from typer.testing import CliRunner  # noqa: E402
 
-from i2s_flight.cli import app  # noqa: E402
+from i2s_flight.app.cli import app  # noqa: E402
 from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
 from i2s_flight.policy.actions import camera_twist_from_action, episode_actions  # noqa: E402
 from i2s_flight.policy.pose_diffusion import (  # noqa: E402

@@ -11,7 +11,7 @@ world, the judge saw it crossed too), 1 failure, 2 invalid mission or arguments,
 lost. The world is the mission's ``sim.world`` (default door), or ``--world``.
 
 Arm missions (``robot:``) take the same steps with the arm agent in place of the autopilot
-(:mod:`mission_skills.fly_arm`); :func:`fly` picks the flier from the mission's kind.
+(:mod:`i2s_flight.app.fly_arm`); :func:`fly` picks the flier from the mission's kind.
 """
 
 from __future__ import annotations
@@ -124,7 +124,7 @@ Flier = Callable[[Any, FlyOptions, Console], int]
 
 def _fliers() -> dict[str, Flier]:
     """Mission kind -> the function that runs it (imported lazily: the arm's needs Zenoh)."""
-    from mission_skills.fly_arm import fly_arm
+    from i2s_flight.app.fly_arm import fly_arm
 
     return {"drone": _fly_drone, "arm": fly_arm}
 
@@ -147,15 +147,15 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
     except (KeyError, ValueError) as e:
         return invalid(console, e)
 
-    from i2s_flight.flightlog import RunFolder, plot_run
+    from i2s_flight.app.flightlog import RunFolder, plot_run
 
     run = RunFolder(opts.out, mission.name)
     console.print(f"run folder: {run.path}")
     sitl = None
     try:
         if connection == SITL_CONNECTION:
-            from mission_skills.embedded_sitl import EmbeddedSitl, SitlOptions
-            from mission_skills.wiring import signing_key_file
+            from i2s_flight.app.embedded_sitl import EmbeddedSitl, SitlOptions
+            from i2s_flight.app.wiring import signing_key_file
 
             cam = mission.camera
             sitl = EmbeddedSitl(
@@ -312,8 +312,8 @@ def _check_deterministic(mission: Mission, opts: FlyOptions, connection: str) ->
 
 def _check_signing(mission: Mission, opts: FlyOptions) -> Any:
     """The MAVLink signing key (read now), and a backend that can sign with it."""
+    from i2s_flight.app.wiring import signing_key
     from i2s_flight.autopilot import open_autopilot
-    from mission_skills.wiring import signing_key
 
     key = signing_key(mission, opts.path)
     if key is not None:
@@ -329,9 +329,9 @@ def check_servo_names(mission: AnyMission, opts: FlyOptions) -> None:
     and the foresight timeout is valid; any kind of mission."""
     import i2s_flight.foresight  # noqa: F401
     import i2s_flight.servo  # noqa: F401  (registers the controllers)
+    from i2s_flight.app.wiring import FORESIGHT_BUILDERS_BY_KIND
     from i2s_flight.foresight.base import FORESIGHTS
     from i2s_flight.servo.base import CONTROLLERS
-    from mission_skills.wiring import FORESIGHT_BUILDERS_BY_KIND
 
     builders = FORESIGHT_BUILDERS_BY_KIND[mission.kind]
     fs = opts.foresight or (mission.foresight.backend if mission.foresight else None)
@@ -380,14 +380,14 @@ async def _fly_async(
     progress: Progress,
     signing: Any = None,
 ) -> tuple[dict[str, Any], int]:
+    from i2s_flight.app.runner import run_mission
+    from i2s_flight.app.runtime import FlightRuntime, LinkLost, RuntimeConfig
+    from i2s_flight.app.wiring import FlightEnv, build_camera, build_foresight, mount_of
     from i2s_flight.autopilot import open_autopilot
     from i2s_flight.autopilot.base import AutopilotError
     from i2s_flight.foresight.base import warm_up
     from i2s_flight.link.config import ZenohSettings, open_session
-    from i2s_flight.runtime import FlightRuntime, LinkLost, RuntimeConfig
-    from mission_skills.runner import run_mission
     from mission_skills.skill import SkillContext
-    from mission_skills.wiring import FlightEnv, build_camera, build_foresight, mount_of
 
     clock: list[Any] = [None]  # the log runs on the autopilot's (sim) time once connected
     flightlog = run.open_log(clock=lambda: clock[0]() if clock[0] else 0.0)

@@ -1,5 +1,5 @@
 """The arm's runtime: one asyncio TaskGroup around the mission, like the drone's
-:class:`~i2s_flight.runtime.FlightRuntime`, over the arm agent's Zenoh link.
+:class:`~i2s_flight.app.runtime.FlightRuntime`, over the arm agent's Zenoh link.
 
 Tasks:
 
@@ -11,7 +11,7 @@ Tasks:
    last sent. It is the only path to the agent's twist input.
 2. Watchdog: wrist camera stale (> 0.5 s; in lockstep 0.5 s of sim time, with a 10 s wall
    backstop, as the drone's) or state stale -> hold and a fault; no state for
-   ``link_lost_s`` -> nothing more is sent and :class:`~i2s_flight.runtime.LinkLost` ends
+   ``link_lost_s`` -> nothing more is sent and :class:`~i2s_flight.app.runtime.LinkLost` ends
    the run.
 3. The wrist camera pump: the newest frame for the skill; in lockstep each frame is
    acknowledged (``{"index": n}``) by the skill that handled it (``frame_done``), or by
@@ -36,12 +36,12 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from i2s_flight.app.fault_scope import FaultScope, LinkLost
+from i2s_flight.app.flightlog import FlightLog
+from i2s_flight.app.runtime import StreamStats, first_error
 from i2s_flight.camera.base import Camera
-from i2s_flight.fault_scope import FaultScope, LinkLost
-from i2s_flight.flightlog import FlightLog
 from i2s_flight.robot.arm_link import ArmLink
 from i2s_flight.robot.frame_feed import FrameFeed
-from i2s_flight.runtime import StreamStats, _first_error
 from i2s_flight.safety import TwistLimits, govern_twist
 from i2s_flight.servo.dof import DofSpec
 from i2s_flight.types import Frame, Twist
@@ -460,7 +460,7 @@ class ArmRuntime(FaultScope):
                 )
                 tg.create_task(body(), name="mission")
         except BaseExceptionGroup as group:
-            raise _first_error(group) from None
+            raise first_error(group) from None
         return result[0]
 
     def _event(self, message: str) -> None:

@@ -38,16 +38,16 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from i2s_flight.ack_pacer import AckPacer
-from i2s_flight.autopilot.base import Autopilot, AutopilotError, Telemetry
-from i2s_flight.camera.base import Camera, CameraError, CameraTimeout
+from i2s_flight.app.ack_pacer import AckPacer
 
 # FlightFault, LinkLost and Aborted are part of this module's API (re-exported).
-from i2s_flight.fault_scope import Aborted as Aborted
-from i2s_flight.fault_scope import FaultScope
-from i2s_flight.fault_scope import FlightFault as FlightFault
-from i2s_flight.fault_scope import LinkLost as LinkLost
-from i2s_flight.flightlog import FlightLog
+from i2s_flight.app.fault_scope import Aborted as Aborted
+from i2s_flight.app.fault_scope import FaultScope
+from i2s_flight.app.fault_scope import FlightFault as FlightFault
+from i2s_flight.app.fault_scope import LinkLost as LinkLost
+from i2s_flight.app.flightlog import FlightLog
+from i2s_flight.autopilot.base import Autopilot, AutopilotError, Telemetry
+from i2s_flight.camera.base import Camera, CameraError, CameraTimeout
 from i2s_flight.frame_clock import FrameClock
 from i2s_flight.frames import CameraMount, euler_to_matrix, quat_to_matrix
 from i2s_flight.safety import GovernorResult, SafetyLimits, VehicleSnapshot, govern
@@ -640,7 +640,7 @@ class FlightRuntime(FaultScope):
                     self.frames.join(mission)  # before the pump's first frame
         except BaseExceptionGroup as group:
             # Surface the first real error (LinkLost from the watchdog, or the mission's own).
-            raise _first_error(group) from None
+            raise first_error(group) from None
         return result[0]
 
     def _event(self, message: str) -> None:
@@ -649,10 +649,12 @@ class FlightRuntime(FaultScope):
         log.info("%s", message)
 
 
-def _first_error(group: BaseExceptionGroup) -> BaseException:
+def first_error(group: BaseExceptionGroup) -> BaseException:
+    """The first exception in a TaskGroup's group (nested groups searched depth first)
+    that is not a cancellation: the cause a runtime re-raises; the group if none."""
     for exc in group.exceptions:
         if isinstance(exc, BaseExceptionGroup):
-            return _first_error(exc)
+            return first_error(exc)
         if not isinstance(exc, asyncio.CancelledError):
             return exc
     return group

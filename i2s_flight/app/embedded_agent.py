@@ -17,7 +17,7 @@ import os
 import sys
 from dataclasses import dataclass
 
-from mission_skills.embedded import EmbeddedProcess, PortTaken, free_tcp_port, port_range_from_env
+from i2s_flight.app.embedded import EmbeddedProcess, PortTaken, free_tcp_port, port_range_from_env
 from mission_skills.schema_arm import ArmMission
 
 PORTS_ENV = "I2S_AGENT_PORTS"
@@ -77,7 +77,7 @@ class EmbeddedAgent(EmbeddedProcess):
         return [
             sys.executable,
             "-m",
-            "i2s_flight.cli",
+            "i2s_flight.app.cli",
             "agent",
             "xarm",
             "--sim",

@@ -6,7 +6,7 @@ process (so it never competes with the app for the GIL) and flies there.
 3. Hand out the MAVSDK-style URL and the Zenoh endpoint; stop it with SIGINT at the end
    and read the judge's record.
 
-Starting, retrying on taken ports and stopping are :class:`~mission_skills.embedded.EmbeddedProcess`'s.
+Starting, retrying on taken ports and stopping are :class:`~i2s_flight.app.embedded.EmbeddedProcess`'s.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from i2s_flight.app.embedded import EmbeddedProcess, PortTaken, free_tcp_port
 from i2s_flight.udp_ports import PX4_API_REMOTE, first_free_px4_instance
-from mission_skills.embedded import EmbeddedProcess, PortTaken, free_tcp_port
 
 log = logging.getLogger(__name__)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from i2s_flight.ack_pacer import AckPacer
+from i2s_flight.app.ack_pacer import AckPacer
 
 
 def test_a_simulator_running_ahead_is_held_back_to_real_time() -> None:

@@ -14,10 +14,10 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
+from i2s_flight.app.runtime import FlightFault
 from i2s_flight.autopilot.base import AutopilotError
 from i2s_flight.camera.base import CameraError
 from i2s_flight.foresight.base import ForesightError
-from i2s_flight.runtime import FlightFault
 from mission_skills import basic, grasp, imagine_servo, pose_diffusion  # noqa: F401  (register the skills)
 from mission_skills.schema import AnyMission
 from mission_skills.skill import SKILLS, SkillContext, SkillResult

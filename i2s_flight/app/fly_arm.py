@@ -1,14 +1,14 @@
-"""``i2s-flight mission reach_<task>.yaml``: an arm mission, the way :mod:`mission_skills.fly`
+"""``i2s-flight mission reach_<task>.yaml``: an arm mission, the way :mod:`i2s_flight.app.fly`
 flies a drone's.
 
 1. Check the backend names (foresight, controller) before anything connects; exit 2.
 2. With ``robot.connection: sim`` (and no ``--connect``) start the simulated agent in its
-   own process (:mod:`mission_skills.embedded_agent`); else connect to the agent's
+   own process (:mod:`i2s_flight.app.embedded_agent`); else connect to the agent's
    endpoint (``tcp/HOST:PORT``, or ``tls/HOST:PORT`` with ``robot.security``: TLS, mutual
    TLS and the access control of docs/security.md).
 3. Wait for the agent's state. A simulator (it answers the ``world`` query) is reset to
    the task and the seed: one agent process serves many episodes.
-4. Cameras, foresight, :class:`~i2s_flight.robot.arm_runtime.ArmRuntime`; run the steps;
+4. Cameras, foresight, :class:`~i2s_flight.app.arm_runtime.ArmRuntime`; run the steps;
    SIGINT -> stop.
 5. The run folder (flight.jsonl, subgoal/reached images, plots, summary.json). Exit 0 when
    the steps succeeded and, in the simulator, its judge said ``reached`` right after the
@@ -27,7 +27,7 @@ from typing import Any
 
 from rich.console import Console
 
-from mission_skills.fly import (
+from i2s_flight.app.fly import (
     EXIT_FAILED,
     EXIT_INVALID,
     EXIT_LINK_LOST,
@@ -60,7 +60,7 @@ def fly_arm(mission: ArmMission, opts: FlyOptions, console: Console) -> int:
     except (KeyError, ValueError) as e:
         return invalid(console, e)
 
-    from i2s_flight.flightlog import RunFolder, plot_run
+    from i2s_flight.app.flightlog import RunFolder, plot_run
 
     run = RunFolder(opts.out, mission.name)
     console.print(f"run folder: {run.path}")
@@ -69,7 +69,7 @@ def fly_arm(mission: ArmMission, opts: FlyOptions, console: Console) -> int:
     try:
         # 2. The agent.
         if connection == SIM_CONNECTION:
-            from mission_skills.embedded_agent import EmbeddedAgent, agent_options
+            from i2s_flight.app.embedded_agent import EmbeddedAgent, agent_options
 
             assert task is not None
             agent = EmbeddedAgent(agent_options(mission, task, opts.seed))
@@ -147,15 +147,15 @@ async def fly_arm_async(
     progress: Progress,
 ) -> tuple[dict[str, Any], int]:
     """Steps 3-4 of the module docstring against the agent at ``endpoint``."""
+    from i2s_flight.app.arm_runtime import ArmRuntime
+    from i2s_flight.app.runner import run_mission
+    from i2s_flight.app.runtime import LinkLost
+    from i2s_flight.app.wiring import ArmEnv, build_arm_cameras, build_foresight
     from i2s_flight.foresight.base import warm_up
     from i2s_flight.link.config import ZenohSettings, open_session
     from i2s_flight.link.security import load_security
     from i2s_flight.robot.arm_link import AgentQueryError, ArmLink
-    from i2s_flight.robot.arm_runtime import ArmRuntime
-    from i2s_flight.runtime import LinkLost
-    from mission_skills.runner import run_mission
     from mission_skills.skill import SkillContext
-    from mission_skills.wiring import ArmEnv, build_arm_cameras, build_foresight
 
     clock: list[Any] = [None]  # the log runs on the agent's clock once connected
     flightlog = run.open_log(clock=lambda: clock[0]() if clock[0] else 0.0)

@@ -184,7 +184,7 @@ def mission(
 ) -> None:
     """Fly a mission: takeoff, imagine-and-servo, hard-coded skills, land. Without a vehicle
     connection it starts the embedded SITL (the mission's sim.world, default door) and flies there."""
-    from mission_skills.fly import FlyOptions, fly
+    from i2s_flight.app.fly import FlyOptions, fly
 
     raise typer.Exit(
         fly(

@@ -17,14 +17,14 @@ import cv2
 import numpy as np
 import pytest
 
-from i2s_flight.flightlog import FlightLog, RunFolder, plot_run, read_log
+from i2s_flight.app.flightlog import FlightLog, RunFolder, plot_run, read_log
 from i2s_flight.safety import SafetyLimits, VehicleSnapshot, govern
 from i2s_flight.types import BodyVelocityCommand, Twist
 
 WRITER = textwrap.dedent(
     """\
     import sys, time
-    from i2s_flight.flightlog import FlightLog
+    from i2s_flight.app.flightlog import FlightLog
 
     log = FlightLog(sys.argv[1], fsync_every=0)  # no fsync: flushing alone must survive a kill
     for i in range(300):

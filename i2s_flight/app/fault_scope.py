@@ -13,7 +13,7 @@ from collections.abc import Coroutine
 from typing import TYPE_CHECKING, Any, TypeVar
 
 if TYPE_CHECKING:
-    from i2s_flight.flightlog import FlightLog
+    from i2s_flight.app.flightlog import FlightLog
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
