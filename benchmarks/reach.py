@@ -29,7 +29,8 @@ sys.path.insert(0, str(ROOT))
 
 from benchmarks.metrics import Metric, add_json_option, write_json  # noqa: E402
 from i2s_flight.app.embedded_agent import EmbeddedAgent, agent_options  # noqa: E402
-from i2s_flight.app.fly import FlyOptions, fly  # noqa: E402
+from i2s_flight.app.flier import FlyOptions  # noqa: E402
+from i2s_flight.app.fly import fly  # noqa: E402
 from mission_skills.schema import MISSIONS_DIR, load_mission  # noqa: E402
 
 TASKS = ("red_cube", "charger", "window", "sorter_round", "stack_top")

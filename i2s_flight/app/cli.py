@@ -184,7 +184,8 @@ def mission(
 ) -> None:
     """Fly a mission: takeoff, imagine-and-servo, hard-coded skills, land. Without a vehicle
     connection it starts the embedded SITL (the mission's sim.world, default door) and flies there."""
-    from i2s_flight.app.fly import FlyOptions, fly
+    from i2s_flight.app.flier import FlyOptions
+    from i2s_flight.app.fly import fly
 
     raise typer.Exit(
         fly(

@@ -27,14 +27,14 @@ from typing import Any
 
 from rich.console import Console
 
-from i2s_flight.app.fly import (
+from i2s_flight.app.flier import (
     EXIT_FAILED,
     EXIT_INVALID,
     EXIT_LINK_LOST,
     EXIT_OK,
     FlyOptions,
+    LiveDisplay,
     Progress,
-    _live,
     check_servo_names,
     foresight_timeout_s,
     invalid,
@@ -226,7 +226,7 @@ async def fly_arm_async(
         with contextlib.suppress(ValueError, RuntimeError):  # not the main thread: no SIGINT
             loop.add_signal_handler(signal.SIGINT, rt.abort, "SIGINT: stop")
         try:
-            with _live(progress):
+            with LiveDisplay(progress):
                 report = await rt.run(lambda rt: run_mission(mission, ctx))
         finally:
             with contextlib.suppress(ValueError, RuntimeError):

@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from i2s_flight.app.flier import foresight_timeout_s
 from i2s_flight.app.flightlog import FlightLog, read_log
-from i2s_flight.app.fly import foresight_timeout_s
 from i2s_flight.app.runner import MissionReport, run_mission
 from i2s_flight.app.runtime import FlightFault, FlightRuntime, RuntimeConfig
 from i2s_flight.app.wiring import FlightEnv, build_camera, build_foresight, mount_of

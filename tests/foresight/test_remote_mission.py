@@ -21,8 +21,9 @@ import numpy as np
 import pytest
 import yaml
 
+from i2s_flight.app.flier import FlyOptions
 from i2s_flight.app.flightlog import read_log
-from i2s_flight.app.fly import FlyOptions, fly
+from i2s_flight.app.fly import fly
 from mission_skills.schema import MISSIONS_DIR
 from tests.foresight._service import ServiceProcess, endpoint, ip2p_options, tiny_model_dir
 

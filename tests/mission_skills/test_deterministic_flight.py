@@ -12,7 +12,8 @@ from typing import Any
 import pytest
 import yaml
 
-from i2s_flight.app.fly import EXIT_INVALID, EXIT_OK, FlyOptions, fly
+from i2s_flight.app.flier import EXIT_INVALID, EXIT_OK, FlyOptions
+from i2s_flight.app.fly import fly
 from mission_skills.schema import MISSIONS_DIR
 
 SEED = 1000003

@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from i2s_flight.app.fly import EXIT_OK, FlyOptions, fly
+from i2s_flight.app.flier import EXIT_OK, FlyOptions
+from i2s_flight.app.fly import fly
 from mission_skills.schema import MISSIONS_DIR
 
 SHIPPED = MISSIONS_DIR / "door_cross.yaml"

@@ -24,8 +24,9 @@ pytest.importorskip("pybullet")
 
 from evaluation.door import method_mission  # noqa: E402
 from evaluation.methods import parse_methods  # noqa: E402
+from i2s_flight.app.flier import FlyOptions  # noqa: E402
 from i2s_flight.app.flightlog import read_log  # noqa: E402
-from i2s_flight.app.fly import FlyOptions, fly  # noqa: E402
+from i2s_flight.app.fly import fly  # noqa: E402
 from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
 from i2s_flight.policy.pose_diffusion import (  # noqa: E402
     POLICY_PRESETS,

@@ -28,7 +28,8 @@ import pytest
 import yaml
 
 from i2s_flight.app.embedded_agent import PORTS_ENV, EmbeddedAgent, agent_options
-from i2s_flight.app.fly import EXIT_FAILED, EXIT_INVALID, EXIT_OK, FlyOptions, fly
+from i2s_flight.app.flier import EXIT_FAILED, EXIT_INVALID, EXIT_OK, FlyOptions
+from i2s_flight.app.fly import fly
 from manipulation.tasks import get_task
 from mission_skills.schema import MISSIONS_DIR, MissionError, load_mission, parse_mission
 from mission_skills.schema_arm import ArmMission, Grasp

@@ -13,7 +13,8 @@ from typing import Any
 
 import pytest
 
-from i2s_flight.app.fly import EXIT_FAILED, EXIT_INVALID, EXIT_OK, FlyOptions, fly
+from i2s_flight.app.flier import EXIT_FAILED, EXIT_INVALID, EXIT_OK, FlyOptions
+from i2s_flight.app.fly import fly
 
 HOP = """\
 name: hop

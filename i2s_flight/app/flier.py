@@ -1,0 +1,146 @@
+"""What the drone's and the arm's fliers share: the options, the exit codes, the live
+display and the servo names' checks (:mod:`.fly` picks a flier, :mod:`.fly_arm` is the
+arm's; both import this, neither the other's internals).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from mission_skills.schema import AnyMission
+
+EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_LINK_LOST = 0, 1, 2, 3
+
+
+@dataclass
+class FlyOptions:
+    path: Path
+    connect: str | None = None
+    seed: int = 0
+    world: str | None = None  # the embedded SITL's scene (SIM_WORLDS); None: the mission's
+    foresight: str | None = None
+    autopilot: str | None = None  # backend: mavlink or mavsdk
+    controller: str | None = None
+    sitl_autopilot: str = "px4"  # dialect of the embedded SITL
+    out: Path = Path("runs")
+    live: bool = True
+    plots: bool = True
+    task: str | None = None  # arm missions: the simulated task instead of robot.task
+    deterministic: bool = False  # the flight on the embedded SITL's frames (frame clock)
+
+
+class Progress:
+    """The live display: skill, subgoal, photometric error, speed, mode."""
+
+    def __init__(self, console: Console, enabled: bool) -> None:
+        self.console = console
+        self.enabled = enabled and console.is_terminal
+        self.state: dict[str, Any] = {}
+        self._last_line = 0.0
+        self.live: Live | None = None
+
+    def __call__(self, **kw: Any) -> None:
+        self.state.update(kw)
+        if self.live is not None:
+            self.live.update(self.render())
+        elif time.monotonic() - self._last_line > 2.0:
+            self._last_line = time.monotonic()
+            self.console.print(self.line())
+
+    def line(self) -> str:
+        s = self.state
+        pe = s.get("pe")
+        return (
+            f"t={s.get('t_s', 0.0):6.1f}s  skill={s.get('skill', '-')}  {s.get('status', '')}  "
+            f"subgoal={s.get('subgoal', '-')}  PE={'-' if pe is None else f'{pe:.0f}'}  "
+            f"speed={s.get('speed_m_s', 0.0):.2f} m/s  mode={s.get('mode', '-')}"
+        )
+
+    def render(self) -> Table:
+        t = Table(title="i2s-flight mission", show_header=False)
+        for k in ("t_s", "skill", "status", "subgoal", "pe", "speed_m_s", "mode", "height_m"):
+            v = self.state.get(k, "-")
+            t.add_row(k, f"{v:.2f}" if isinstance(v, float) else str(v))
+        return t
+
+
+def invalid(console: Console, e: Exception) -> int:
+    """Report a bad backend name or option (before anything connects); EXIT_INVALID."""
+    msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+    console.print(f"invalid mission or option: {msg}", style="red", markup=False, soft_wrap=True)
+    return EXIT_INVALID
+
+
+def check_servo_names(mission: AnyMission, opts: FlyOptions) -> None:
+    """The foresight and controller names exist (the ``--controller`` override applied),
+    and the foresight timeout is valid; any kind of mission."""
+    import i2s_flight.foresight  # noqa: F401
+    import i2s_flight.servo  # noqa: F401  (registers the controllers)
+    from i2s_flight.app.wiring import FORESIGHT_BUILDERS_BY_KIND
+    from i2s_flight.foresight.base import FORESIGHTS
+    from i2s_flight.servo.base import CONTROLLERS
+
+    builders = FORESIGHT_BUILDERS_BY_KIND[mission.kind]
+    fs = opts.foresight or (mission.foresight.backend if mission.foresight else None)
+    if fs is not None and fs not in FORESIGHTS and fs not in builders:
+        raise KeyError(
+            f"--foresight / foresight.backend: unknown {fs!r}; known: {', '.join(FORESIGHTS.names())}"
+        )
+    for i, step in enumerate(mission.steps):
+        name = getattr(step, "controller", None)
+        if opts.controller:
+            step_ctl = opts.controller
+            if name is not None and name != step_ctl:
+                object.__setattr__(step, "controller", step_ctl)
+                # The mission's controller_options belong to the controller it names.
+                object.__setattr__(step, "controller_options", {})
+            name = step_ctl if name is not None else None
+        if name is not None and name not in CONTROLLERS:
+            raise KeyError(
+                f"steps[{i}].controller: unknown {name!r}; known: {', '.join(CONTROLLERS.names())}"
+            )
+    foresight_timeout_s(mission)
+
+
+def foresight_timeout_s(mission: AnyMission) -> float:
+    """``foresight.options.timeout_s``: the longest one subgoal may take to imagine; longer
+    and the skill aborts (hold, land). Default 30 s."""
+    from mission_skills.imagine_servo import DEFAULT_FORESIGHT_TIMEOUT_S
+
+    options = mission.foresight.options if mission.foresight else {}
+    value = options.get("timeout_s", DEFAULT_FORESIGHT_TIMEOUT_S)
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not (number and math.isfinite(value) and value > 0):
+        where = mission.where(("foresight", "options", "timeout_s"))
+        raise ValueError(
+            f"{where}: foresight.options.timeout_s: expected seconds > 0, got {value!r}"
+        )
+    return float(value)
+
+
+class LiveDisplay:
+    """``with LiveDisplay(progress):`` shows ``progress`` as a live table while it runs
+    (when enabled and on a terminal)."""
+
+    def __init__(self, progress: Progress) -> None:
+        self.progress = progress
+
+    def __enter__(self) -> None:
+        if self.progress.enabled:
+            self.progress.live = Live(
+                self.progress.render(), console=self.progress.console, refresh_per_second=4
+            )
+            self.progress.live.__enter__()
+
+    def __exit__(self, *exc: object) -> None:
+        if self.progress.live is not None:
+            self.progress.live.__exit__(None, None, None)
+            self.progress.live = None
