@@ -19,11 +19,11 @@ from __future__ import annotations
 from collections.abc import Callable, Coroutine
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
-from i2s_flight.app.flightlog import FlightLog, RunFolder
 from i2s_flight.camera.base import Camera
 from i2s_flight.foresight.base import Foresight
 from i2s_flight.registry import Registry
@@ -139,13 +139,51 @@ class SkillResult:
     data: dict[str, Any] = field(default_factory=dict)
 
 
+class SkillLog(Protocol):
+    """Where skills record what they did: the app's flight log
+    (:class:`i2s_flight.app.flightlog.FlightLog`) is one. A protocol, so skills need not
+    import the app that runs them."""
+
+    def write(self, kind: str, /, *, t_s: float | None = None, **fields: Any) -> dict[str, Any]:
+        """One record of ``kind`` with ``fields``."""
+        ...
+
+    def servo(
+        self,
+        *,
+        step: int,
+        subgoal: int,
+        photometric_error: float,
+        twist: Twist,
+        t_s: float | None = None,
+        **extra: Any,
+    ) -> dict[str, Any]:
+        """One control step: ``step`` counts over the whole run, ``subgoal`` from 0."""
+        ...
+
+    def skill(
+        self, name: str, status: str, *, t_s: float | None = None, **extra: Any
+    ) -> dict[str, Any]:
+        """A skill step changed state (start, done, failed, aborted)."""
+        ...
+
+
+class SkillImages(Protocol):
+    """Where skills save images (subgoals, reached views): the app's run folder
+    (:class:`i2s_flight.app.flightlog.RunFolder`) is one."""
+
+    def save_image(self, subfolder: str, name: str, image: np.ndarray, *, rgb: bool = True) -> Path:
+        """Write ``images/<subfolder>/<name>.png``; returns its path relative to the run."""
+        ...
+
+
 @dataclass
 class SkillContext:
     rt: Any  # a RobotRuntime (typed Any so the drone's own skills reach FlightRuntime's API)
     camera: Camera | None
     foresight: Foresight | None
-    flightlog: FlightLog | None
-    run: RunFolder | None
+    flightlog: SkillLog | None
+    run: SkillImages | None
     # The drone's camera mount. The runtime owns it (``FlightRuntime(T_body_cam=...)``);
     # given here too, it must agree with the runtime's (checked).
     T_body_cam: np.ndarray | None = None
