@@ -66,7 +66,7 @@ def _dataset(args: argparse.Namespace, console: Console) -> Path:
             return data
         except DatasetError:
             pass  # incomplete: the generator resumes it
-    from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset
+    from sitl.dataset_door import DoorDatasetConfig, generate_door_dataset
 
     cfg = DoorDatasetConfig(episodes=args.episodes, frames=args.frames, size=args.size, seed=0)
     report = generate_door_dataset(data, cfg, jobs=args.jobs)

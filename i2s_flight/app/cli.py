@@ -232,7 +232,7 @@ def dataset_door(
 ) -> None:
     """Render door-crossing sequences (docs/datasets.md); rerun to resume."""
     from i2s_flight.datasets import DatasetError
-    from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset
+    from sitl.dataset_door import DoorDatasetConfig, generate_door_dataset
 
     try:
         config = DoorDatasetConfig(
@@ -266,7 +266,7 @@ def dataset_door_poses(
 ) -> None:
     """Views at poses around the expert paths with the warp editor's targets
     (docs/foresight.md); rerun to resume."""
-    from i2s_flight.datasets.door_poses import DoorPosesConfig, generate_door_poses
+    from sitl.dataset_door_poses import DoorPosesConfig, generate_door_poses
 
     try:
         config = DoorPosesConfig(seeds=seeds, seed_start=seed, samples=samples, size=size)
@@ -298,7 +298,7 @@ def dataset_reach(
 ) -> None:
     """Render xArm reach sequences, wrist + overhead views (docs/datasets.md); rerun to resume."""
     from i2s_flight.datasets import DatasetError
-    from i2s_flight.datasets.reach import ReachDatasetConfig, generate_reach_dataset
+    from manipulation.dataset_reach import ReachDatasetConfig, generate_reach_dataset
 
     try:
         config = ReachDatasetConfig(

@@ -1,6 +1,8 @@
 """Foresight datasets: the on-disk format and its reader (:mod:`.format`, no simulator
-needed) and the generators that write it (:mod:`.door`, which needs PyBullet and is
-imported only when used). Format description: docs/datasets.md.
+needed), the door-poses reader (:mod:`.poses`) and what the generators share
+(:mod:`.generate`). The generators live next to what renders them:
+``sitl/dataset_door.py``, ``sitl/dataset_door_poses.py``, ``manipulation/dataset_reach.py``.
+Format description: docs/datasets.md.
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 import torch
 
-from i2s_flight.datasets.door_poses import load_door_poses
+from i2s_flight.datasets.poses import load_door_poses
 from i2s_flight.foresight.warp_geometry import WarpParams, mirror, warp_view
 from i2s_flight.foresight.warp_model import WarpNet, WarpNetConfig, save_warp_model
 

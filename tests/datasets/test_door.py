@@ -15,8 +15,9 @@ import pytest
 from typer.testing import CliRunner
 
 from i2s_flight.app.cli import app
-from i2s_flight.datasets import EVAL_SEED_START, DatasetError, DoorDataset, door, validate
-from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset
+from i2s_flight.datasets import EVAL_SEED_START, DatasetError, DoorDataset, validate
+from sitl import dataset_door
+from sitl.dataset_door import DoorDatasetConfig, generate_door_dataset
 
 pytest.importorskip("pybullet")
 
@@ -109,7 +110,7 @@ def test_worker_processes_write_the_same_bytes(
     base: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # Two workers, each replaced after one episode: two pools in turn (2 + 1 episodes).
-    monkeypatch.setattr(door, "EPISODES_PER_WORKER", 1)
+    monkeypatch.setattr(dataset_door, "EPISODES_PER_WORKER", 1)
     report = generate_door_dataset(tmp_path / "par", CONFIG, jobs=2, progress=False)
     assert report.complete and report.generated == (0, 1, 2)
     assert _tree(tmp_path / "par") == _tree(base)

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from i2s_flight.app.cli import app
 from i2s_flight.datasets import EVAL_SEED_START, ForesightDataset, validate
-from i2s_flight.datasets.reach import ReachDatasetConfig, generate_reach_dataset
+from manipulation.dataset_reach import ReachDatasetConfig, generate_reach_dataset
 
 pytest.importorskip("pybullet")
 

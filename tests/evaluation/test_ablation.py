@@ -35,9 +35,9 @@ from evaluation.report import write_results  # noqa: E402
 from evaluation.results_doc import write_results_doc  # noqa: E402
 from evaluation.stats import wilson_interval  # noqa: E402
 from i2s_flight.datasets import DatasetWriter, DoorDataset, write_episode  # noqa: E402
-from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
 from i2s_flight.foresight.models import MANIFEST  # noqa: E402
 from i2s_flight.foresight.train import TrainConfig, train_foresight  # noqa: E402
+from sitl.dataset_door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")
 CLI = [sys.executable, "-c", "from i2s_flight.app.cli import main; main()"]

@@ -26,7 +26,6 @@ from typer.testing import CliRunner  # noqa: E402
 
 from i2s_flight.app.cli import app  # noqa: E402
 from i2s_flight.datasets import DatasetWriter, DoorDataset, ForesightDataset, write_episode  # noqa: E402
-from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
 from i2s_flight.datasets.format import read_png  # noqa: E402
 from i2s_flight.foresight import Observation, imagine_checked  # noqa: E402
 from i2s_flight.foresight.ip2p import IP2PForesight  # noqa: E402
@@ -41,6 +40,7 @@ from i2s_flight.foresight.train import (  # noqa: E402
     train_foresight,
 )
 from i2s_flight.types import Frame, Intrinsics  # noqa: E402
+from sitl.dataset_door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
 
 torch.set_num_threads(1)
 pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")

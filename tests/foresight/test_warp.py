@@ -163,8 +163,8 @@ def test_a_missing_or_foreign_model_folder_is_a_clear_error(tmp_path: Path) -> N
 def test_training_on_a_tiny_rendered_set_gives_a_model_that_flies_the_backend(
     tmp_path: Path,
 ) -> None:
-    from i2s_flight.datasets.door_poses import DoorPosesConfig, generate_door_poses
     from i2s_flight.foresight.warp_train import WarpTrainConfig, train_warp
+    from sitl.dataset_door_poses import DoorPosesConfig, generate_door_poses
 
     train, val = tmp_path / "train", tmp_path / "val"
     n = generate_door_poses(

@@ -27,7 +27,6 @@ from evaluation.methods import parse_methods  # noqa: E402
 from i2s_flight.app.flier import FlyOptions  # noqa: E402
 from i2s_flight.app.flightlog import read_log  # noqa: E402
 from i2s_flight.app.fly import fly  # noqa: E402
-from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
 from i2s_flight.policy.pose_diffusion import (  # noqa: E402
     POLICY_PRESETS,
     PolicyConfig,
@@ -41,6 +40,7 @@ from mission_skills.schema import (  # noqa: E402
     load_mission,
     parse_mission,
 )
+from sitl.dataset_door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
 
 torch.set_num_threads(1)
 SIZE = 64

@@ -17,9 +17,9 @@ import yaml
 
 pytest.importorskip("diffusers")
 
-from i2s_flight.datasets.reach import ReachDatasetConfig, generate_reach_dataset  # noqa: E402
 from i2s_flight.foresight.models import read_manifest  # noqa: E402
 from i2s_flight.foresight.train import TrainConfig, train_foresight  # noqa: E402
+from manipulation.dataset_reach import ReachDatasetConfig, generate_reach_dataset  # noqa: E402
 from mission_skills.schema import MISSIONS_DIR  # noqa: E402
 
 CLI = "from i2s_flight.app.cli import main; main()"

@@ -20,7 +20,6 @@ pytest.importorskip("pybullet")
 from typer.testing import CliRunner  # noqa: E402
 
 from i2s_flight.app.cli import app  # noqa: E402
-from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
 from i2s_flight.policy.actions import camera_twist_from_action, episode_actions  # noqa: E402
 from i2s_flight.policy.pose_diffusion import (  # noqa: E402
     CONFIG_JSON,
@@ -39,6 +38,7 @@ from i2s_flight.policy.train import (  # noqa: E402
     read_loss_log,
     train_policy,
 )
+from sitl.dataset_door import DoorDatasetConfig, generate_door_dataset  # noqa: E402
 
 torch.set_num_threads(1)
 TINY: dict[str, Any] = dict(model="tiny", batch_size=12, lr=1e-3, warmup_steps=20, progress=False)

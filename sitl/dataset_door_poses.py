@@ -1,6 +1,6 @@
 """Views at sampled poses with the ``warp`` foresight's targets: ``i2s-flight dataset door-poses``.
 
-The image-pair datasets (:mod:`i2s_flight.datasets.door`) hold the views along one expert
+The image-pair datasets (:mod:`sitl.dataset_door`) hold the views along one expert
 path per room. A flight is never exactly on that path, and the ``warp`` editor answers
 "where should the camera go next" from the view alone, so it learns from views at poses
 spread around the paths flights take, each with the oracle's answer from there
@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 
 from i2s_flight.datasets.format import EVAL_SEED_START
+from i2s_flight.datasets.poses import KIND
 
-KIND = "door-poses"
 GENERATOR_VERSION = 1
 POSE_STREAM = 0x5EED
 SHARD_SEEDS = 20
@@ -220,21 +220,3 @@ def generate_door_poses(
                     f"[{i}/{len(args)}] seeds {first}+: {n} samples, {time.monotonic() - t0:.0f} s"
                 )
     return sum(int(np.load(p)["seeds"].shape[0]) for p in sorted(shards.glob("*.npz")))
-
-
-def load_door_poses(folder: Path) -> dict[str, np.ndarray]:
-    """Every shard of a door-poses folder, concatenated (images N x S x S x 3 uint8, ...)."""
-    manifest_path = Path(folder) / "manifest.json"
-    if not manifest_path.is_file():
-        raise ValueError(f"{folder}: not a door-poses dataset (no manifest.json)")
-    manifest = json.loads(manifest_path.read_text())
-    if manifest.get("kind") != KIND:
-        raise ValueError(f"{folder}: a {manifest.get('kind')!r} dataset, expected {KIND!r}")
-    files = sorted((Path(folder) / "shards").glob("*.npz"))
-    if not files:
-        raise ValueError(f"{folder}: no shards yet (run `i2s-flight dataset door-poses` first)")
-    parts = [dict(np.load(p)) for p in files]
-    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "K"}
-    data["K"] = parts[0]["K"]
-    data["manifest"] = manifest  # type: ignore[assignment]
-    return data

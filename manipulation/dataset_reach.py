@@ -35,11 +35,13 @@ from typing import Any
 
 import numpy as np
 
-from i2s_flight.datasets.door import GenerateReport, _progress, _sigterm_as_interrupt
 from i2s_flight.datasets.format import EVAL_SEED_START, DatasetWriter, Manifest, write_episode
+from i2s_flight.datasets.generate import GenerateReport, ProgressBar, sigterm_as_interrupt
 
 log = logging.getLogger(__name__)
 
+# The generator's name in every manifest (a resume compares it): kept as the datasets on
+# disk record it, from before this module moved here.
 GENERATOR = "i2s_flight.datasets.reach"
 # Bump when a change here or in the simulated arm alters the images or poses of a seed.
 GENERATOR_VERSION = 1
@@ -209,8 +211,8 @@ def generate_reach_dataset(
         generated: list[int] = []
         # 2. Render what is missing, one simulator reset per episode.
         with (
-            _sigterm_as_interrupt(),
-            _progress(progress, manifest.episodes, len(done), "reach episodes") as advance,
+            sigterm_as_interrupt(),
+            ProgressBar(progress, manifest.episodes, len(done), "reach episodes") as advance,
         ):
             sim = None
             try:

@@ -31,14 +31,13 @@ textures), with a progress bar; run it again on the same folder and arguments to
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
@@ -53,6 +52,7 @@ from i2s_flight.datasets.format import (
     Manifest,
     write_episode,
 )
+from i2s_flight.datasets.generate import GenerateReport, ProgressBar, sigterm_as_interrupt
 from i2s_flight.foresight.oracle import (
     DoorGeometry,
     camera_heading_elevation,
@@ -63,6 +63,8 @@ from i2s_flight.frames import CameraMount, invert_transform, make_transform, mat
 
 log = logging.getLogger(__name__)
 
+# The generator's name in every manifest (a resume compares it): kept as the datasets on
+# disk record it, from before this module moved here.
 GENERATOR = "i2s_flight.datasets.door"
 # Bump when a change here alters the images or poses of a seed: resuming then refuses.
 GENERATOR_VERSION = 2  # 2: the paper-difficulty ``door`` world and its drawn start
@@ -338,23 +340,6 @@ def render_door_episode(seed: int, config: DoorDatasetConfig, client_id: int) ->
 # ---------------------------------------------------------------------------- the run
 
 
-@dataclass(frozen=True)
-class GenerateReport:
-    root: Path
-    manifest: Manifest
-    generated: tuple[int, ...]
-    skipped: tuple[int, ...]
-    seconds: float
-
-    @property
-    def complete(self) -> bool:
-        return self.manifest.complete
-
-    @property
-    def episodes_per_s(self) -> float:
-        return len(self.generated) / self.seconds if self.seconds > 0 else float("nan")
-
-
 _worker_client: int | None = None
 
 
@@ -437,7 +422,7 @@ def generate_door_dataset(
                 on_episode(index)
 
         # 2. Render what is missing (SIGTERM stops it like Ctrl-C).
-        with _sigterm_as_interrupt(), _progress(progress, manifest.episodes, len(done)) as advance:
+        with sigterm_as_interrupt(), ProgressBar(progress, manifest.episodes, len(done)) as advance:
             if jobs == 1 and len(todo) <= EPISODES_PER_WORKER:
                 cid = _connect()
                 try:
@@ -498,60 +483,3 @@ def _run_pool(
                     advance()
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """Raise KeyboardInterrupt on SIGTERM (main thread only), so the worker pool is shut
-    down and the lock released; partial episodes are cleared by the next run."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-class _progress:
-    """A rich progress bar (or nothing): ``with _progress(on, total, done) as advance``.
-    ``label``: what is counted (the reach generator reuses it)."""
-
-    def __init__(
-        self, enabled: bool, total: int, completed: int, label: str = "door episodes"
-    ) -> None:
-        self.enabled, self.total, self.completed = enabled, total, completed
-        self.label = label
-        self._bar: Any = None
-
-    def __enter__(self) -> Callable[[], None]:
-        if not self.enabled:
-            return lambda: None
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
-        self._bar = Progress(
-            TextColumn(self.label),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-        )
-        self._bar.start()
-        task = self._bar.add_task("render", total=self.total, completed=self.completed)
-        return lambda: self._bar.advance(task)
-
-    def __exit__(self, *exc: object) -> None:
-        if self._bar is not None:
-            self._bar.stop()
