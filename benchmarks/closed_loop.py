@@ -32,7 +32,7 @@ from rich.table import Table
 from benchmarks.metrics import Metric, add_json_option, write_json
 from i2s_flight.flow.dis import DISFlow
 from i2s_flight.servo.prealign import PhaseAlignedFlow
-from tests.core.kinematic_sim import PE_THRESHOLD, TrialSpec, door_scene, run_trials
+from sitl.kinematic_sim import PE_THRESHOLD, TrialSpec, door_scene, run_trials
 
 
 def configurations() -> list[tuple[str, str, dict[str, object]]]:

@@ -27,7 +27,7 @@ import pybullet as pb
 from i2s_flight.frames import matrix_to_quat
 from manipulation.poses import yaw_matrix
 from sitl import textures
-from sitl.world import _box_mesh, _cylinder_mesh  # the shim's meshes, reused as they are
+from sitl.world import box_mesh, cylinder_mesh  # the shim's meshes, reused as they are
 
 SPECKLE_VERSION = 1
 TEXTURE_SIZE = 256
@@ -167,7 +167,7 @@ class SceneBuilder:
         """A box of full extents ``size_m`` centred at ``p_m``, turned ``yaw_rad`` about z.
         ``collide=False``: visual only (decals drawn on another body's face)."""
         half = np.asarray(size_m, dtype=np.float64) / 2.0
-        v, i, uv, n = _box_mesh(half, np.zeros(3), tile_m)
+        v, i, uv, n = box_mesh(half, np.zeros(3), tile_m)
         cid = self.client_id
         vis = pb.createVisualShape(
             pb.GEOM_MESH, vertices=v, indices=i, uvs=uv, normals=n, physicsClientId=cid
@@ -203,7 +203,7 @@ class SceneBuilder:
     ) -> ObjectInfo:
         """An upright prism of ``segments`` sides (24: a cylinder, 3: a triangle) centred
         at ``p_m``; collisions use the round cylinder."""
-        v, i, uv, n = _cylinder_mesh(radius_m, height_m, tile_m, segments=segments)
+        v, i, uv, n = cylinder_mesh(radius_m, height_m, tile_m, segments=segments)
         cid = self.client_id
         vis = pb.createVisualShape(
             pb.GEOM_MESH, vertices=v, indices=i, uvs=uv, normals=n, physicsClientId=cid

@@ -225,7 +225,7 @@ class World:
 Mesh = tuple[list[list[float]], list[int], list[list[float]], list[list[float]]]
 
 
-def _box_mesh(half_enu: np.ndarray, uv_origin_enu: np.ndarray, tile_m: float) -> Mesh:
+def box_mesh(half_enu: np.ndarray, uv_origin_enu: np.ndarray, tile_m: float) -> Mesh:
     """Six outward-facing quads (counter-clockwise seen from outside: TinyRenderer culls
     back faces). Texture coordinates are world metres / tile_m, so neighbouring boxes
     continue each other's texture; vertical faces keep the texture upright."""
@@ -257,7 +257,7 @@ def _box_mesh(half_enu: np.ndarray, uv_origin_enu: np.ndarray, tile_m: float) ->
     return verts, idx, uvs, nrm
 
 
-def _cylinder_mesh(radius: float, height: float, tile_m: float, segments: int = 24) -> Mesh:
+def cylinder_mesh(radius: float, height: float, tile_m: float, segments: int = 24) -> Mesh:
     """Side and top cap of a cylinder along local z (the bottom rests on the floor)."""
     verts: list[list[float]] = []
     idx: list[int] = []
@@ -350,7 +350,7 @@ class _SceneBuilder:
         a, b = np.minimum(lo, hi), np.maximum(lo, hi)
         c_enu = ned_to_enu((a + b) / 2.0)
         half_enu = np.abs(R_ENU_NED @ ((b - a) / 2.0))
-        v, i, uv, n = _box_mesh(half_enu, c_enu, tile_m)
+        v, i, uv, n = box_mesh(half_enu, c_enu, tile_m)
         vis = pb.createVisualShape(
             pb.GEOM_MESH, vertices=v, indices=i, uvs=uv, normals=n, physicsClientId=self.cid
         )
@@ -370,7 +370,7 @@ class _SceneBuilder:
     ) -> int:
         """A box whose local x axis is at ``yaw_enu_rad`` from east (about ENU up)."""
         c_enu = ned_to_enu(center_ned)
-        v, i, uv, n = _box_mesh(np.asarray(half_local, dtype=np.float64), np.zeros(3), tile_m)
+        v, i, uv, n = box_mesh(np.asarray(half_local, dtype=np.float64), np.zeros(3), tile_m)
         vis = pb.createVisualShape(
             pb.GEOM_MESH, vertices=v, indices=i, uvs=uv, normals=n, physicsClientId=self.cid
         )
@@ -387,7 +387,7 @@ class _SceneBuilder:
         c_enu = ned_to_enu(
             np.asarray(base_ned, dtype=np.float64) + np.array([0.0, 0.0, -height / 2.0])
         )
-        v, i, uv, n = _cylinder_mesh(radius, height, tile_m)
+        v, i, uv, n = cylinder_mesh(radius, height, tile_m)
         vis = pb.createVisualShape(
             pb.GEOM_MESH, vertices=v, indices=i, uvs=uv, normals=n, physicsClientId=self.cid
         )

@@ -22,7 +22,7 @@ import pytest
 from i2s_flight.flow import make_flow
 from i2s_flight.servo.dof import DofSpec
 from i2s_flight.servo.interaction import interaction_matrix, make_grid
-from tests.core.kinematic_sim import (
+from sitl.kinematic_sim import (
     CONTROLLER_NAMES,
     PE_THRESHOLD,
     DoorScene,

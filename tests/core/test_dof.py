@@ -18,7 +18,7 @@ from i2s_flight.frames import (
 )
 from i2s_flight.servo.dof import DofSpec, body_command_from_twist, camera_twist_to_body
 from i2s_flight.types import Intrinsics, Twist
-from tests.core.kinematic_sim import se3_exp, so3_exp
+from sitl.kinematic_sim import se3_exp, so3_exp
 
 H_FD = 1e-6
 
@@ -205,7 +205,7 @@ def _expm_series(M: np.ndarray, terms: int = 40) -> np.ndarray:
 
 def test_kinematic_sim_integrates_twists_exactly() -> None:
     """The kinematic camera's SE(3) exponential, and a body_frd twist applied through the mount."""
-    from tests.core.kinematic_sim import KinematicCamera
+    from sitl.kinematic_sim import KinematicCamera
 
     rng = np.random.default_rng(3)
     for _ in range(3):

@@ -246,7 +246,7 @@ def test_derotation_inputs() -> None:
     plain = base.depth_at(obs, base.pipeline.grid_for(K), None)
     ident = base.depth_at(obs, base.pipeline.grid_for(K), np.eye(3))
     np.testing.assert_allclose(plain, ident, rtol=1e-9)
-    from tests.core.kinematic_sim import so3_exp
+    from sitl.kinematic_sim import so3_exp
 
     rot = base.depth_at(obs, base.pipeline.grid_for(K), so3_exp(np.array([0.0, 0.03, 0.0])))
     assert not np.allclose(plain, rot)
@@ -358,7 +358,7 @@ def test_target_flow_derotation_removes_an_uncommandable_tilt() -> None:
     """A goal seen from the same place with the camera tilted: with ``R_cur_goal`` the
     target flow (and so the motion asked for) vanishes."""
     from i2s_flight.frames import rotation_homography
-    from tests.core.kinematic_sim import so3_exp
+    from sitl.kinematic_sim import so3_exp
 
     R_cur_goal = so3_exp(np.array([0.04, 0.0, -0.03]))
     H = rotation_homography(K, R_cur_goal.T)

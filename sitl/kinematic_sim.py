@@ -9,7 +9,8 @@ Twists are taken in their frame: "camera" (6 DoF, applied to the camera) or "bod
 velocity and yaw rate of the level body, applied to ``T_world_body = T_world_cam T_body_cam^-1``
 and carried to the camera through the mount).
 
-This is a test helper: it may import the simulator; the core (``i2s_flight``) never does.
+It lives with the simulator (it renders the SITL's door world) so that tests and benchmarks
+share one public module; the core (``i2s_flight``) never imports it.
 """
 
 from __future__ import annotations
@@ -206,7 +207,8 @@ class DoorScene:
 def door_scene(seed: int = 0, size: int = 128, standoff_m: float = 1.2) -> DoorScene:
     """The camera of a level multirotor ``standoff_m`` in front of the door, centred on it.
 
-    Imports PyBullet and ``sitl`` (test-side only). Call ``close()`` when done.
+    Imports PyBullet (lazily: the rest of this module needs only numpy). Call ``close()``
+    when done.
     """
     import pybullet as pb
 
