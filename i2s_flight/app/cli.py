@@ -184,7 +184,8 @@ def mission(
 ) -> None:
     """Fly a mission: takeoff, imagine-and-servo, hard-coded skills, land. Without a vehicle
     connection it starts the embedded SITL (the mission's sim.world, default door) and flies there."""
-    from mission_skills.fly import FlyOptions, fly
+    from i2s_flight.app.flier import FlyOptions
+    from i2s_flight.app.fly import fly
 
     raise typer.Exit(
         fly(
@@ -231,7 +232,7 @@ def dataset_door(
 ) -> None:
     """Render door-crossing sequences (docs/datasets.md); rerun to resume."""
     from i2s_flight.datasets import DatasetError
-    from i2s_flight.datasets.door import DoorDatasetConfig, generate_door_dataset
+    from sitl.dataset_door import DoorDatasetConfig, generate_door_dataset
 
     try:
         config = DoorDatasetConfig(
@@ -265,7 +266,7 @@ def dataset_door_poses(
 ) -> None:
     """Views at poses around the expert paths with the warp editor's targets
     (docs/foresight.md); rerun to resume."""
-    from i2s_flight.datasets.door_poses import DoorPosesConfig, generate_door_poses
+    from sitl.dataset_door_poses import DoorPosesConfig, generate_door_poses
 
     try:
         config = DoorPosesConfig(seeds=seeds, seed_start=seed, samples=samples, size=size)
@@ -297,7 +298,7 @@ def dataset_reach(
 ) -> None:
     """Render xArm reach sequences, wrist + overhead views (docs/datasets.md); rerun to resume."""
     from i2s_flight.datasets import DatasetError
-    from i2s_flight.datasets.reach import ReachDatasetConfig, generate_reach_dataset
+    from manipulation.dataset_reach import ReachDatasetConfig, generate_reach_dataset
 
     try:
         config = ReachDatasetConfig(
