@@ -410,7 +410,7 @@ def test_level_error_judges_the_view_at_the_goals_tilt() -> None:
     """The goal seen from the same place by a camera pitched 1.5 deg: a multirotor cannot
     command that tilt, so with ``R_cur_goal`` the error is the levelled view's (near 0)."""
     from i2s_flight.frames import rotation_homography
-    from tests.core.kinematic_sim import so3_exp
+    from sitl.kinematic_sim import so3_exp
 
     goal = frame_at(np.zeros(3), K=K)
     R_cur_goal = so3_exp(np.array([np.radians(1.5), 0.0, 0.0]))
@@ -432,7 +432,7 @@ def test_motion_depth_and_vehicle_lag_options() -> None:
     ctrl = RTVS(depth="motion", depth_kw={"fallback_m": 2.0}, seed=1)
     assert ctrl.step(second).info["depth_median"] == 2.0  # no camera motion given: the prior
     # the previous camera centre in the current camera frame (the renders' poses)
-    from tests.core.kinematic_sim import so3_exp
+    from sitl.kinematic_sim import so3_exp
 
     R_cur = so3_exp(np.array([0.0, 0.02, 0.0]))
     c_prev = R_cur.T @ (np.array([0.03, 0.0, 0.0]) - np.array([0.06, -0.02, 0.04]))
