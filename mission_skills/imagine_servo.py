@@ -156,6 +156,7 @@ class ImagineServo:
                         difference=diff,
                         source=subgoal.source,
                         info=subgoal.info,
+                        eps_phi=st.eps_phi,
                     )
                 if diff < st.eps_p:
                     rt.hold("skill_hold")

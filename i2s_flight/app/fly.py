@@ -94,7 +94,8 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
     except (KeyError, ValueError) as e:
         return invalid(console, e)
 
-    from i2s_flight.app.flightlog import RunFolder, plot_run
+    from i2s_flight.app.flightlog import RunFolder
+    from i2s_flight.app.run_plots import plot_run
 
     run = RunFolder(opts.out, mission.name)
     console.print(f"run folder: {run.path}")

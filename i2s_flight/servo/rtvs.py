@@ -115,7 +115,10 @@ class RTVS:
     (:mod:`horizon`; None: the camera takes the command at once, as upstream);
     ``level_error``: with ``R_cur_goal`` the photometric error is taken on the current image
     re-projected to the goal's tilt (:mod:`attitude`); ``depth_baseline_steps``: how many
-    frames back the caller takes ``obs.previous`` from for the depth (a hint to the skill).
+    frames back the caller takes ``obs.previous`` from for the depth (a hint to the skill);
+    ``selection``: the action is the best of a fresh batch of draws ("best", upstream) or the
+    network at the mean of its input distribution ("mean": no draw, so no chatter between
+    successive draws).
 
     Extra, optional inputs of :meth:`step` (from the autopilot attitude; keyword-only, so the
     ``Controller`` protocol still holds): ``R_prev_cur`` de-rotates the depth flow by the
@@ -165,6 +168,7 @@ class RTVS:
         vehicle_tau_s: float | None = None,
         level_error: bool = True,
         depth_baseline_steps: int = 1,
+        selection: str = "best",
     ) -> None:
         def positive(name: str, x: float | None, allow_none: bool = False) -> None:
             if x is None and allow_none:
@@ -189,6 +193,9 @@ class RTVS:
         self.vehicle_tau_s = None if vehicle_tau_s is None else float(vehicle_tau_s)
         self.level_error = bool(level_error)
         self.depth_baseline_steps = int(depth_baseline_steps)
+        if selection not in ("best", "mean"):
+            raise ValueError(f"RTVS.selection: expected 'best' or 'mean', got {selection!r}")
+        self.selection = selection
         if not np.isfinite(init_mu):
             raise ValueError(f"RTVS.init_mu: expected finite, got {init_mu}")
         if int(iterations) != iterations or iterations < 0:
@@ -393,12 +400,20 @@ class RTVS:
         losses = loss(a)
         order = np.argsort(losses, kind="stable")
         best = int(order[0])
+        chosen, chosen_loss = a[best], float(losses[best])
+        if self.selection == "mean":  # the network at the distribution's mean (no draw)
+            a_mean, _ = self.net.forward(self.mu[None, :], None)
+            chosen, chosen_loss = a_mean[0], float(loss(a_mean)[0])
         if self.elite > 0:
             xe = x[order[: self.elite]]
             self.mu = xe.mean(axis=0)
             self.sigma = np.maximum(xe.std(axis=0), self.elite_min_sigma)
-        info = {"loss_best": float(losses[best]), "loss_mean": float(losses.mean())}
-        return a[best].astype(np.float64), info
+        info = {
+            "loss_best": chosen_loss,
+            "loss_best_sample": float(losses[best]),
+            "loss_mean": float(losses.mean()),
+        }
+        return chosen.astype(np.float64), info
 
     # -- the step ---------------------------------------------------------------------------
 

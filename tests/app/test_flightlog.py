@@ -17,7 +17,8 @@ import cv2
 import numpy as np
 import pytest
 
-from i2s_flight.app.flightlog import FlightLog, RunFolder, plot_run, read_log
+from i2s_flight.app.flightlog import FlightLog, RunFolder, read_log
+from i2s_flight.app.run_plots import plot_run
 from i2s_flight.safety import SafetyLimits, VehicleSnapshot, govern
 from i2s_flight.types import BodyVelocityCommand, Twist
 
@@ -211,6 +212,23 @@ def test_plot_run_writes_pngs(tmp_path: Path) -> None:
         img = cv2.imread(str(p))
         assert img is not None and img.shape[0] > 100 and img.shape[1] > 100
         assert img.std() > 5  # not a blank canvas
+    # With the controller's per-step figures and the subgoals' eps_phi: the diagnostics too.
+    diag = RunFolder(tmp_path, "diag")
+    with diag.open_log(clock=lambda: 0.0) as log:
+        log.write("subgoal", subgoal=0, eps_phi=650.0)
+        for k in range(20):
+            info = {
+                "loss_best": 0.5,
+                "loss_lsq": 0.4,
+                "flow_goal_rms_px": 8.0 - 0.3 * k,
+                "depth_median": 3.0,
+                "horizon": 6.0,
+                "pe_raw": 3000.0 - 50 * k,
+            }
+            tw = Twist(np.array([0.1, 0, 0]), np.zeros(3))
+            log.servo(step=k, subgoal=0, photometric_error=2500.0 - 50 * k, twist=tw, info=info)
+    names = {p.name for p in plot_run(diag.path)}
+    assert {"photometric_error.png", "servo_diagnostics.png"} <= names
     # A log with nothing to plot yields no files and no error.
     empty = RunFolder(tmp_path, "empty")
     empty.open_log().close()
