@@ -57,7 +57,43 @@ def load_controllers() -> list[tuple[str, str, dict[str, object]]]:
             out.append((n, n, {}))
             if n in ("ibvs", "lm", "rtvs"):
                 out.append((f"{n} (true depth)", n, {"depth": "true"}))
+    opts = door_mission_options()
+    if opts is not None:
+        out.append((DOOR_MISSION_LABEL, "rtvs", {"dof": "multirotor4", **opts}))
     return out
+
+
+DOOR_MISSION_LABEL = "rtvs (door_cross.yaml)"
+
+
+def door_mission_options() -> dict[str, object] | None:
+    """The shipped door mission's RTVS options (what ``make fly`` servoes with)."""
+    from mission_skills.schema import MISSIONS_DIR, load_mission
+
+    try:
+        mission = load_mission(MISSIONS_DIR / "door_cross.yaml")
+    except (OSError, ValueError):
+        return None
+    for step in getattr(mission, "steps", []):
+        if getattr(step, "skill", None) == "imagine_servo" and step.controller == "rtvs":
+            return dict(step.controller_options)
+    return None
+
+
+def mission_step_inputs(T_body_cam: np.ndarray) -> dict[str, object]:
+    """What the skill hands the mission's RTVS in flight (mission_skills.servo_inputs): a
+    1 deg pitch to take out, 3 cm of camera motion since the depth's past frame, a velocity."""
+    from i2s_flight.frames import euler_to_matrix
+    from i2s_flight.servo.attitude import goal_tilt_rotation
+
+    R_lb = euler_to_matrix(0.0, np.radians(1.0), 0.0)
+    return {
+        "R_level_body": R_lb,
+        "R_cur_goal": goal_tilt_rotation(R_lb, np.eye(3), T_body_cam[:3, :3]),
+        "R_prev_cur": np.eye(3),
+        "c_prev_in_cur_m": np.array([0.0, 0.0, -0.03]),
+        "q_now": np.array([0.2, 0.0, 0.0, 0.0]),
+    }
 
 
 def sitl_scene(size: int) -> tuple[Renderer, Intrinsics, np.ndarray, Callable[[], None]]:
@@ -116,11 +152,14 @@ def bench_size(
     a load that comes and goes (the machine is shared) weighs on all rows alike."""
     obs, used = observation(scene, size)
     dis = make_flow("dis", preset="medium")
+    from i2s_flight.frames import CameraMount
+
+    extra = {DOOR_MISSION_LABEL: mission_step_inputs(CameraMount().T_body_cam)}
     ctrls = []
     for label, name, kw in names:
         ctrl = CONTROLLERS.create(name, **kw)
         ctrl.reset(seed=0)
-        ctrl.step(obs)  # warm up
+        ctrl.step(obs, **extra.get(label, {}))  # warm up
         ctrls.append((label, ctrl))
     dis(obs.current.rgb, obs.goal_rgb)
     bare_s: list[float] = []
@@ -130,7 +169,7 @@ def bench_size(
         dis(obs.current.rgb, obs.goal_rgb)
         bare_s.append(time.perf_counter() - t)
         for label, ctrl in ctrls:
-            rows[label].append(ctrl.step(obs).timings_s)
+            rows[label].append(ctrl.step(obs, **extra.get(label, {})).timings_s)
     bare = 1e3 * float(np.median(bare_s))
     table = Table(
         title=f"{size}x{size}: median ms per step ({reps} reps); bare DIS-MEDIUM {bare:.2f} ms"

@@ -317,31 +317,23 @@ class RTVS:
                 )
             depth_true = grid.sample(dm).astype(np.float64)
         m = None
-        if isinstance(self.depth, MotionDepth) and obs.previous is not None:
-            if c_prev_in_cur_m is None:  # no camera motion known: the last estimate
-                return self._rescale_depth(np.asarray(self.depth(grid.n), dtype=np.float64))
-            return self._motion_depth_at(obs, grid, R_prev_cur, c_prev_in_cur_m)
-        if self.depth.needs_flow and obs.previous is not None:
-            h, w = cur.rgb.shape[:2]
-            f_prev = check_flow(
-                "flow current->previous", self.pipeline.depth_flow(cur.rgb, obs.previous.rgb), h, w
-            )
-            uv = grid.sample(f_prev.uv_px).astype(np.float64)
-            # the flow runs cur -> prev: src = cur, dst = prev, R_src_dst = R_cur_prev
-            uv = derotate_flow_at(grid.u_px, grid.v_px, uv, cur.intrinsics, R_prev_cur.T)
-            m = np.linalg.norm(uv, axis=1)
+        depth = self.depth
+        if isinstance(depth, MotionDepth) and obs.previous is not None:
+            if c_prev_in_cur_m is not None:  # else no camera motion known: the last estimate
+                K = cur.intrinsics
+                fn = self._depth_flow_at(obs, grid, R_prev_cur) / np.array([K.fx, K.fy])
+                depth.update(grid.x, grid.y, fn, c_prev_in_cur_m)
+            return self._rescale_depth(np.asarray(depth(grid.n), dtype=np.float64))
+        if depth.needs_flow and obs.previous is not None:
+            m = np.linalg.norm(self._depth_flow_at(obs, grid, R_prev_cur), axis=1)
         z = np.asarray(self.depth(grid.n, m, depth_true), dtype=np.float64)
         return self._rescale_depth(z)
 
-    def _motion_depth_at(
-        self,
-        obs: ServoObservation,
-        grid: SampleGrid,
-        R_prev_cur: np.ndarray,
-        c_prev_in_cur_m: np.ndarray,
+    def _depth_flow_at(
+        self, obs: ServoObservation, grid: SampleGrid, R_prev_cur: np.ndarray
     ) -> np.ndarray:
-        """:class:`~i2s_flight.servo.depth.MotionDepth` from the de-rotated flow to the past
-        frame and the camera motion since."""
+        """Flow current -> previous frame at the grid (N, 2) px, the rotation between the two
+        cameras removed (flow cur -> prev: src = cur, dst = prev, R_src_dst = R_cur_prev)."""
         assert obs.previous is not None
         cur = obs.current
         h, w = cur.rgb.shape[:2]
@@ -349,12 +341,7 @@ class RTVS:
             "flow current->previous", self.pipeline.depth_flow(cur.rgb, obs.previous.rgb), h, w
         )
         uv = grid.sample(f_prev.uv_px).astype(np.float64)
-        uv = derotate_flow_at(grid.u_px, grid.v_px, uv, cur.intrinsics, R_prev_cur.T)
-        K = cur.intrinsics
-        depth = self.depth
-        assert isinstance(depth, MotionDepth)
-        z = depth.update(grid.x, grid.y, uv / np.array([K.fx, K.fy]), c_prev_in_cur_m)
-        return self._rescale_depth(z)
+        return derotate_flow_at(grid.u_px, grid.v_px, uv, cur.intrinsics, R_prev_cur.T)
 
     def motion_scale(self) -> np.ndarray:
         """Per-step motion (m, rad) of a network output of 1, per DoF (n,)."""

@@ -450,3 +450,16 @@ def test_motion_depth_and_vehicle_lag_options() -> None:
         RTVS(vehicle_tau_s=0.0)
     with pytest.raises(ValueError, match="depth_baseline_steps"):
         RTVS(depth_baseline_steps=0)
+
+
+def test_selection_mean_uses_the_network_at_the_mean_input() -> None:
+    _, obs = _room_obs()
+    best, mean = RTVS(seed=4), RTVS(seed=4, selection="mean")
+    a, b = best.step(obs), mean.step(obs)
+    # same draws and training (the mean pass draws nothing), a different chosen action
+    assert a.info["loss_best_sample"] == b.info["loss_best_sample"]
+    assert not np.allclose(a.twist.as_vector(), b.twist.as_vector())
+    again = RTVS(seed=4, selection="mean").step(obs)
+    np.testing.assert_array_equal(again.twist.as_vector(), b.twist.as_vector())
+    with pytest.raises(ValueError, match="RTVS.selection"):
+        RTVS(selection="median")
