@@ -4,7 +4,7 @@
 #
 # Copy this file to write your own mission. The whole file is validated before anything is
 # sent to the vehicle; an error names file:line, the field and the value, e.g.
-#   door_cross.yaml:101: steps[3].forward.speed_m_s: must be > 0, got -1.0
+#   door_cross.yaml:107: steps[3].forward.speed_m_s: must be > 0, got -1.0
 # Unknown fields are errors, so a typo never silently falls back to a default.
 #
 # Units are in the names: _m metres, _m_s metres per second, _deg degrees, _s seconds.
@@ -92,6 +92,12 @@ steps:
                                 # (5 s at 30 Hz: a warped subgoal is seldom matched within
                                 # eps_phi, and imagining again from nearer corrects sooner)
     controller: rtvs            # the paper's IBVS controller; also ibvs, lm, photometric, cam-axis
+    controller_options:         # RTVS on a multirotor (docs/method.md; docs/results.md, issue 15)
+      depth: motion             # metric depth from the flow and the autopilot's own motion estimate
+      depth_baseline_steps: 8   # ... between the frame 8 steps back and now (more parallax)
+      iterations: 10            # Adam steps of the directional network per control step
+      vehicle_tau_s: 0.65       # the vehicle's velocity lag, in the horizon's model: brake early
+      selection: mean           # the network at its input's mean, not the best of fresh draws
     timeout_s: 320              # the whole step; on timeout the mission holds, then lands
 
   # 4. The hard-coded skill: fly straight through the door. 2 m clears the frame and the

@@ -61,7 +61,7 @@ def test_shipped_door_cross_validates() -> None:
     assert m.foresight is not None and m.foresight.backend == "warp"  # the shipped model
     assert m.foresight.options["model_dir"] == "models/door_cross"
     assert isinstance(m.camera.mount.mount(), CameraMount)
-    assert m.where(("steps", 3, "forward", "speed_m_s")).endswith("door_cross.yaml:101")
+    assert m.where(("steps", 3, "forward", "speed_m_s")).endswith("door_cross.yaml:107")
 
 
 def test_every_shipped_mission_validates() -> None:
@@ -75,7 +75,7 @@ def test_the_error_example_in_door_cross_comments_is_true(tmp_path: Path) -> Non
     text = shipped_mission("door_cross").read_text()
     lines = text.splitlines()
     # The comment at the top promises this exact message for a negative forward speed.
-    assert "#   door_cross.yaml:101: steps[3].forward.speed_m_s: must be > 0, got -1.0" in lines
+    assert "#   door_cross.yaml:107: steps[3].forward.speed_m_s: must be > 0, got -1.0" in lines
     assert lines[100].strip() == "speed_m_s: 0.5"
     lines[100] = lines[100].replace("0.5", "-1.0")
     path = tmp_path / "door_cross.yaml"
