@@ -77,10 +77,10 @@ def test_the_error_example_in_door_cross_comments_is_true(tmp_path: Path) -> Non
     # The comment at the top promises this exact message for a negative forward speed.
     assert "#   door_cross.yaml:107: steps[3].forward.speed_m_s: must be > 0, got -1.0" in lines
     assert lines[106].strip() == "speed_m_s: 0.5"
-    lines[100] = lines[100].replace("0.5", "-1.0")
+    lines[106] = lines[106].replace("0.5", "-1.0")
     path = tmp_path / "door_cross.yaml"
     path.write_text("\n".join(lines) + "\n")
-    assert errors_of(path) == [f"{path}:101: steps[3].forward.speed_m_s: must be > 0, got -1.0"]
+    assert errors_of(path) == [f"{path}:107: steps[3].forward.speed_m_s: must be > 0, got -1.0"]
 
 
 def test_unknown_skill_lists_known_ones(tmp_path: Path) -> None:
