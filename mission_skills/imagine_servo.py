@@ -139,7 +139,13 @@ class ImagineServo:
                     )
                 frame = await rt.next_frame(last_index)
                 R_level_body_input = rt.servo_attitude()  # the tilt an edit of it keeps
-                ctx.progress(skill=self.name, subgoal=k, status="imagining")
+                ctx.progress(
+                    skill=self.name,
+                    subgoal=k,
+                    subgoals=st.subgoal_budget,
+                    eps_phi=st.eps_phi,
+                    status="imagining",
+                )
                 try:
                     subgoal, last_index = await self._imagine(ctx, frame, deadline)
                 except ForesightError as e:

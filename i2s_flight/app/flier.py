@@ -55,12 +55,23 @@ class Progress:
             self._last_line = time.monotonic()
             self.console.print(self.line())
 
+    def _subgoal(self) -> str:
+        """``k of at most N`` (the skill's subgoal budget), or ``k``."""
+        s = self.state
+        k, n = s.get("subgoal", "-"), s.get("subgoals")
+        return f"{k} of at most {n}" if n is not None and k != "-" else str(k)
+
+    def _pe(self) -> str:
+        pe, eps = self.state.get("pe"), self.state.get("eps_phi")
+        if pe is None:
+            return "-"
+        return f"{pe:.0f}" + (f" (eps_phi {eps:g})" if eps is not None else "")
+
     def line(self) -> str:
         s = self.state
-        pe = s.get("pe")
         return (
             f"t={s.get('t_s', 0.0):6.1f}s  skill={s.get('skill', '-')}  {s.get('status', '')}  "
-            f"subgoal={s.get('subgoal', '-')}  PE={'-' if pe is None else f'{pe:.0f}'}  "
+            f"subgoal={self._subgoal()}  PE={self._pe()}  "
             f"speed={s.get('speed_m_s', 0.0):.2f} m/s  mode={s.get('mode', '-')}"
         )
 
@@ -68,7 +79,12 @@ class Progress:
         t = Table(title="i2s-flight mission", show_header=False)
         for k in ("t_s", "skill", "status", "subgoal", "pe", "speed_m_s", "mode", "height_m"):
             v = self.state.get(k, "-")
-            t.add_row(k, f"{v:.2f}" if isinstance(v, float) else str(v))
+            text = f"{v:.2f}" if isinstance(v, float) else str(v)
+            if k == "subgoal":
+                text = self._subgoal()
+            elif k == "pe":
+                text = self._pe()
+            t.add_row(k, text)
         return t
 
 

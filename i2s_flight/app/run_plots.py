@@ -48,6 +48,34 @@ def _diagnostics_figure(
     return fig
 
 
+def _setpoint_axes(setpoints: list[dict[str, Any]]) -> tuple[list[str], list[Any]]:
+    """The axes a run's setpoints have: a drone's body velocity and yaw rate, or an arm's
+    camera twist (``v_cam_m_s``, ``w_cam_rad_s``), with a getter per axis."""
+
+    def getter(key: str, k: int) -> Any:
+        def get(cmd: Any) -> float:
+            if not isinstance(cmd, dict):
+                return math.nan
+            v = cmd.get(key)
+            if key == "yaw_rate_rad_s":
+                return _as_float(v)
+            return _as_float(v[k]) if isinstance(v, list | tuple) and len(v) > k else math.nan
+
+        return get
+
+    sent = [r["sent"] for r in setpoints if isinstance(r.get("sent"), dict)]
+    if sent and "v_cam_m_s" in sent[0]:  # the arm: a camera twist
+        names = ["x", "y", "z"]
+        labels = [f"v_cam {n} (m/s)" for n in names] + [f"w_cam {n} (rad/s)" for n in names]
+        comps = [getter("v_cam_m_s", k) for k in range(3)] + [
+            getter("w_cam_rad_s", k) for k in range(3)
+        ]
+        return labels, comps
+    labels = ["forward (m/s)", "right (m/s)", "down (m/s)", "yaw rate (rad/s)"]
+    comps = [getter("v_body_frd_m_s", k) for k in range(3)] + [getter("yaw_rate_rad_s", 0)]
+    return labels, comps
+
+
 def plot_run(folder: str | Path | RunFolder) -> list[Path]:
     """PNG plots of a run into ``<run>/plots/``; returns the files written.
 
@@ -57,8 +85,8 @@ def plot_run(folder: str | Path | RunFolder) -> list[Path]:
     - ``servo_diagnostics.png``: the controller's per-step figures (its loss against the
       best possible, the target flow, its depth and horizon), when it logged them;
     - ``velocity.png``: translational and rotational speed per servo step (Fig. 3c, 3d);
-    - ``setpoints.png``: sent (and requested) body velocity and yaw rate over time, with
-      the governor's clips marked.
+    - ``setpoints.png``: sent (and requested) body velocity and yaw rate over time (an
+      arm's run: its camera twist), with the governor's clips marked.
 
     Needs matplotlib (the ``plots`` extra); uses the Agg canvas, never a window.
     """
@@ -130,19 +158,10 @@ def plot_run(folder: str | Path | RunFolder) -> list[Path]:
     setpoints = [r for r in records if r.get("kind") == "setpoint"]
     if setpoints:
         t = [_as_float(r.get("t_s")) for r in setpoints]
-        fig = Figure(figsize=(8, 6))
-        axes = fig.subplots(4, 1, sharex=True)
-        labels = ["forward (m/s)", "right (m/s)", "down (m/s)", "yaw rate (rad/s)"]
-        for k, (ax, label) in enumerate(zip(axes, labels, strict=True)):
-
-            def comp(cmd: Any, k: int = k) -> float:
-                if not isinstance(cmd, dict):
-                    return math.nan
-                if k == 3:
-                    return _as_float(cmd.get("yaw_rate_rad_s"))
-                v = cmd.get("v_body_frd_m_s") or [math.nan] * 3
-                return _as_float(v[k])
-
+        labels, comps = _setpoint_axes(setpoints)
+        fig = Figure(figsize=(8, 1.5 * len(labels) + 0.5))
+        axes = fig.subplots(len(labels), 1, sharex=True)
+        for ax, label, comp in zip(axes, labels, comps, strict=True):
             req = [comp(r.get("requested")) for r in setpoints]
             sent = [comp(r.get("sent")) for r in setpoints]
             ax.plot(t, req, ls="--", lw=0.8, c="0.5", label="requested")

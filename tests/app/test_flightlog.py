@@ -233,3 +233,24 @@ def test_plot_run_writes_pngs(tmp_path: Path) -> None:
     empty = RunFolder(tmp_path, "empty")
     empty.open_log().close()
     assert plot_run(empty) == []
+
+
+def test_plot_run_draws_an_arms_camera_twist_setpoints(tmp_path: Path) -> None:
+    """Issue 18, case 4: an arm's setpoints (camera twist) are plotted, not empty drone axes."""
+    pytest.importorskip("matplotlib")
+    from i2s_flight.app.run_plots import _setpoint_axes
+
+    run = RunFolder(tmp_path, "arm")
+    with run.open_log(clock=lambda: 0.0) as log:
+        for k in range(30):
+            tw = {"v_cam_m_s": [0.01 * k, 0.0, 0.02], "w_cam_rad_s": [0.0, 0.1, 0.0]}
+            log.write("setpoint", t_s=0.05 * k, requested=tw, sent=tw, reasons=[], clipped=False)
+    records = read_log(run.log_path)
+    labels, comps = _setpoint_axes([r for r in records if r["kind"] == "setpoint"])
+    assert labels[0] == "v_cam x (m/s)" and len(labels) == 6
+    assert comps[0](records[-1]["sent"]) == pytest.approx(0.29)
+    assert comps[4](records[-1]["sent"]) == pytest.approx(0.1)
+    paths = plot_run(run.path)
+    assert [p.name for p in paths] == ["setpoints.png"]
+    img = cv2.imread(str(paths[0]))
+    assert img is not None and img.std() > 5
