@@ -150,8 +150,30 @@ class Judge:
             )
         return None
 
+    def where(self) -> str:
+        """Where the vehicle is against the door, in words (for a record without a verdict:
+        e.g. a mission that landed short of the door): "" without a door."""
+        door = self.world.door
+        if door is None:
+            return ""
+        p = np.asarray(self.p_ned_m, dtype=np.float64)
+        d = p - door.center_ned_m
+        ahead = -float(door.normal_ned @ d)
+        side = float(door.lateral_ned @ d)
+        up = -float(d[2])
+        where = (
+            f"{ahead:.2f} m short of the door plane"
+            if ahead >= 0
+            else (f"{-ahead:.2f} m past the door plane without passing the opening")
+        )
+        return (
+            f"not crossed: {where}, {abs(side):.2f} m {'right' if side >= 0 else 'left'} of "
+            f"and {abs(up):.2f} m {'above' if up >= 0 else 'below'} the door's centre at "
+            f"{_fmt(p)}"
+        )
+
     def to_json(self) -> dict[str, Any]:
-        result = self.result or EpisodeResult(Outcome.RUNNING, self.t_s, "", self.p_ned_m)
+        result = self.result or EpisodeResult(Outcome.RUNNING, self.t_s, self.where(), self.p_ned_m)
         return {
             **result.to_json(),
             "steps": self.steps,

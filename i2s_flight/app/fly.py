@@ -154,8 +154,12 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
         summary["sitl"] = sitl.outcome()
     if sitl is not None and world in GOAL_WORLDS:
         # The world has a goal: the steps may all succeed and the door still be missed.
-        outcome = (summary["sitl"] or {}).get("outcome", "unknown")
+        judged = summary["sitl"] or {}
+        outcome = judged.get("outcome", "unknown")
+        if outcome == "running":  # the mission ended and the judge had no verdict
+            outcome = "not_crossed"
         summary["outcome"] = outcome
+        summary["outcome_detail"] = judged.get("detail", "")
         if code == EXIT_OK and outcome != "crossed":
             code = EXIT_FAILED
     else:
@@ -168,8 +172,13 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
         except Exception as e:  # plots are a convenience; never fail a flight on them
             log.warning("plots failed: %s", e)
     colour = "green" if code == EXIT_OK else "red"
+    detail = summary.get("outcome_detail") or ""
+    said = f"{summary['outcome']}: {detail}" if detail and code != EXIT_OK else summary["outcome"]
+    if said.startswith("not_crossed: not crossed"):
+        said = said.removeprefix("not_crossed: ")
     console.print(
-        f"[{colour}]mission {mission.name}: {summary['outcome']} (exit {code})[/{colour}]  {run.path}"
+        f"[{colour}]mission {mission.name}: {said} (exit {code})[/{colour}]  {run.path}",
+        soft_wrap=True,
     )
     return code
 

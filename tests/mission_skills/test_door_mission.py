@@ -144,7 +144,7 @@ def test_baselines_run_through_the_same_machinery(
     be low (reported, not asserted); they must fly the mission and end on the ground."""
     r = _fly(ci_mission, tmp_path, seed=SEEDS[3], foresight=foresight, controller=controller)
     print(f"\nbaseline {controller}+{foresight}: outcome={r['outcome']} exit={r['exit_code']}")
-    assert r["outcome"] in ("crossed", "collision", "running", "out_of_bounds")
+    assert r["outcome"] in ("crossed", "collision", "not_crossed", "out_of_bounds")
     assert r["exit_code"] in (0, 1)
     if r["outcome"] != "collision":
         assert _landed(r), r.get("report")

@@ -59,13 +59,21 @@ def test_take_off_hold_land_in_the_plain_world_succeeds(tmp_path: Path) -> None:
 
 
 @pytest.mark.timeout(180)
-def test_a_door_world_still_fails_the_mission_that_does_not_cross(tmp_path: Path) -> None:
+def test_a_door_world_still_fails_the_mission_that_does_not_cross(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     # The mission says plain; --world puts it in front of a door, which it never crosses.
     code, summary = _fly(tmp_path, "plain", world="door-easy")
     assert summary["ok"] is True  # every step succeeded
     assert summary["world"] == "door-easy" and summary["sitl"]["world"]["name"] == "door-easy"
-    assert summary["outcome"] != "crossed"
+    # Issue 18, case 2: the outcome says what happened, not "running".
+    assert summary["outcome"] == "not_crossed"
+    assert "m short of the door plane" in summary["outcome_detail"]
     assert code == EXIT_FAILED
+    captured = capsys.readouterr()
+    out = captured.out + captured.err
+    assert "mission hop: not crossed: " in out and "short of the door plane" in out
+    assert "(exit 1)" in out
 
 
 def test_an_unknown_world_on_the_command_line_is_refused_before_flying(

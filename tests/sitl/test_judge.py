@@ -161,3 +161,17 @@ def test_write_records_the_result_as_json(door, tmp_path):
         record["world"]["seed"] == 2 and record["world"]["door"]["width_m"] == _door(door).width_m
     )
     assert EpisodeResult.from_json(record) == judge.result
+
+
+def test_a_record_without_a_verdict_says_where_the_vehicle_is(door):
+    """Issue 18, case 2: a mission that lands short of the door is not "running" with no
+    detail; its record says how far short and how far aside."""
+    c = _door(door).center_ned_m
+    n, lat = _door(door).normal_ned, _door(door).lateral_ned
+    judge = Judge(door)
+    p = c - 2.2 * n + 0.3 * lat + np.array([0.0, 0.0, 0.5])  # 0.5 m below the centre (NED)
+    assert judge.update(1.0, p, p, None) is None
+    rec = judge.to_json()
+    assert rec["outcome"] == "running"
+    assert rec["detail"].startswith("not crossed: 2.20 m short of the door plane, 0.30 m right of")
+    assert "0.50 m below the door's centre" in rec["detail"]
