@@ -10,6 +10,18 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from typer.core import TyperOption
+
+_display_type_rich = TyperOption.display_type_rich
+
+
+def _no_type_for_flags(self: TyperOption, ctx: Any) -> Any:
+    """A flag takes no value: typer 0.29's help shows ``<bool>`` beside it as if it did
+    (issue 18). One place for every subcommand's flags, --help included."""
+    return None if self.is_flag else _display_type_rich(self, ctx)
+
+
+TyperOption.display_type_rich = _no_type_for_flags  # type: ignore[method-assign]
 
 app = typer.Typer(
     name="i2s-flight",

@@ -305,3 +305,22 @@ def test_training_summary_says_what_its_precision_is_and_serve_points_into_the_r
         f"foresight serve: --model {run} is a training run folder; its model is "
         f"--model {run / 'model'}"
     )
+
+
+@pytest.mark.parametrize("command", [("mission",), ("sitl",), ("eval", "door")])
+def test_flags_show_no_value_placeholder_in_help(command: tuple[str, ...], tmp_path: Path) -> None:
+    """Issue 18, case 5: a flag takes no value, so its help shows none (typer 0.29 showed
+    ``<bool>``); options that take one keep theirs."""
+    script = Path(sys.executable).with_name("i2s-flight")
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "i2s_flight.app.cli"]
+    proc = subprocess.run(
+        [*cmd, *command, "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+        env={**os.environ, "COLUMNS": "120"},
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "<bool>" not in proc.stdout
+    assert "--help" in proc.stdout and re.search(r"<(int|str|path|float|text)>", proc.stdout)
