@@ -45,6 +45,8 @@ def _root(
         level=logging.DEBUG if verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    # matplotlib says "generated new fontManager" at INFO on a first run: not ours to say
+    logging.getLogger("matplotlib").setLevel(logging.WARNING)
 
 
 @app.command()

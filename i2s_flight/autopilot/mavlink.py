@@ -307,14 +307,17 @@ class MavlinkAutopilot:
             raise AutopilotError(f"{self.name}: closed; make a new one to reconnect")
         self._loop = asyncio.get_running_loop()
         device, baud = self.url.pymavlink
+        deadline = time.monotonic() + timeout_s
         try:
             self._conn = await asyncio.wait_for(
-                asyncio.to_thread(self._open, device, baud), timeout_s
+                asyncio.to_thread(self._open, device, baud, deadline), timeout_s
             )
         except TimeoutError:
             raise ConnectionTimeout(str(self.url), timeout_s, "opening the link") from None
         except (OSError, ValueError) as e:
-            raise AutopilotError(f"cannot open {self.url} ({device}, baud {baud}): {e}") from e
+            # the baud rate only means something on a serial port
+            how = f"{device}, baud {baud}" if self.url.scheme == "serial" else device
+            raise AutopilotError(f"cannot open {self.url} ({how}): {e}") from e
         self._setup_signing(self._conn)
         self._t0 = time.monotonic()
         self._reader = threading.Thread(
@@ -339,10 +342,30 @@ class MavlinkAutopilot:
             self._command_nowait(m2.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
         self._request_home()
 
-    def _open(self, device: str, baud: int) -> Any:
-        conn = mavutil.mavlink_connection(
-            device, baud=baud, source_system=self._source[0], source_component=self._source[1]
-        )
+    def _open(self, device: str, baud: int, deadline: float = math.inf) -> Any:
+        kw: dict[str, Any] = {}
+        if self.url.scheme == "tcpout":
+            # One connect attempt per call (pymavlink's own retries print "Connection refused
+            # sleeping" to stdout each time); retried here until the deadline, said once.
+            kw["retries"] = 1
+        said = False
+        while True:
+            try:
+                conn = mavutil.mavlink_connection(
+                    device,
+                    baud=baud,
+                    source_system=self._source[0],
+                    source_component=self._source[1],
+                    **kw,
+                )
+                break
+            except ConnectionRefusedError as e:
+                if "retries" not in kw or time.monotonic() + 0.5 >= deadline:
+                    raise
+                if not said:
+                    log.info("autopilot: %s refused (%s); retrying until the timeout", self.url, e)
+                    said = True
+                time.sleep(0.5)
         # MAVLink 2 from the first byte, without touching pymavlink's process-wide dialect.
         conn.mav = mavlink2.MAVLink(conn, srcSystem=self._source[0], srcComponent=self._source[1])
         conn.mav.robust_parsing = True

@@ -436,9 +436,13 @@ def read_manifest(directory: str | Path) -> ModelInfo:
         raise ModelFolderError(f"model folder {str(d)!r} does not exist or is not a folder")
     path = d / MANIFEST
     if not path.is_file():
-        raise ModelFolderError(
-            f"model folder {str(d)!r} has no {MANIFEST} (write it with save_model)"
+        inner = d / "model" / MANIFEST  # a training run's folder: its model is in model/
+        hint = (
+            f"; it is a training run's folder: the model is {str(d / 'model')!r}"
+            if inner.is_file()
+            else " (write it with save_model)"
         )
+        raise ModelFolderError(f"model folder {str(d)!r} has no {MANIFEST}{hint}")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:

@@ -233,6 +233,11 @@ def test_bad_model_folders_are_refused_naming_the_path_and_what_is_missing(
     empty.mkdir()
     with pytest.raises(ForesightError, match=rf"'.*empty' has no {MANIFEST}"):
         IP2PForesight(empty)
+    # a training run's folder (the model in model/): the error points to it (issue 18)
+    run = tmp_path / "run"
+    shutil.copytree(model_dir, run / "model")
+    with pytest.raises(ForesightError, match=r"training run's folder: the model is '.*run/model'"):
+        IP2PForesight(run)
     (empty / MANIFEST).write_text("{not json")
     with pytest.raises(ForesightError, match="not valid JSON"):
         IP2PForesight(empty)

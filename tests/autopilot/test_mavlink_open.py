@@ -1,0 +1,62 @@
+"""Opening a MAVLink TCP link (issue 18, case 5): no pymavlink "sleeping" lines, no baud
+rate in a TCP error, and an autopilot that starts listening late is still reached."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import threading
+import time
+
+import pytest
+
+from i2s_flight.autopilot.base import AutopilotError
+from i2s_flight.autopilot.mavlink import MavlinkAutopilot
+
+
+def _free_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = int(s.getsockname()[1])
+    s.close()
+    return port
+
+
+def test_a_refused_tcp_link_is_one_clean_error(capfd: pytest.CaptureFixture[str]) -> None:
+    port = _free_port()
+    ap = MavlinkAutopilot(f"tcpout://127.0.0.1:{port}")
+    t0 = time.monotonic()
+    with pytest.raises(AutopilotError) as err:
+        asyncio.run(ap.connect(timeout_s=1.5))
+    assert time.monotonic() - t0 < 5.0
+    assert "Connection refused" in str(err.value) and "baud" not in str(err.value)
+    out = capfd.readouterr()
+    assert "sleeping" not in out.out + out.err
+
+
+def test_a_tcp_autopilot_that_listens_late_is_reached() -> None:
+    port = _free_port()
+    server = socket.socket()
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    accepted: list[socket.socket] = []
+
+    def listen_late() -> None:
+        time.sleep(1.0)
+        server.bind(("127.0.0.1", port))
+        server.listen(1)
+        conn, _ = server.accept()
+        accepted.append(conn)
+
+    th = threading.Thread(target=listen_late, daemon=True)
+    th.start()
+    ap = MavlinkAutopilot(f"tcpout://127.0.0.1:{port}")
+    device, baud = ap.url.pymavlink
+    conn = ap._open(device, baud, time.monotonic() + 10.0)
+    try:
+        th.join(5.0)
+        assert accepted, "the link never reached the late listener"
+    finally:
+        conn.close()
+        for c in accepted:
+            c.close()
+        server.close()
