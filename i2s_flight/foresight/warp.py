@@ -13,6 +13,9 @@ Each ``imagine()``, in the backend's worker thread (the event loop keeps flying)
    and its translation error about 0.1 m) and ``arrive_deg`` (5 deg) the editor says
    "you are there": the subgoal is the view itself, so the next subgoal equals it within
    ``eps_p`` and Algorithm 1 ends in front of the door, as with the oracle's last view;
+   so too, with ``arrive_wall_m``, when the predicted wall is that near (the expert paths
+   end 1 m before the door; a servo that follows the editor's small late corrections
+   otherwise creeps on into the frame);
 3. else the full-resolution frame is warped with the frame's own intrinsics.
 
 ``model_dir``: a folder with ``config.json`` and ``model.safetensors``. A relative path
@@ -69,6 +72,7 @@ class WarpForesight:
         *,
         arrive_m: float = 0.2,
         arrive_deg: float = 5.0,
+        arrive_wall_m: float | None = None,
         step_scale: float = 1.0,
         torch_threads: int | None = 1,
     ) -> None:
@@ -91,6 +95,9 @@ class WarpForesight:
         for name, v in (("arrive_m", arrive_m), ("arrive_deg", arrive_deg)):
             if not (math.isfinite(v) and v >= 0):
                 raise ForesightError(f"warp: {name} must be >= 0, got {v!r}")
+        if arrive_wall_m is not None and not (math.isfinite(arrive_wall_m) and arrive_wall_m > 0):
+            raise ForesightError(f"warp: arrive_wall_m must be > 0 or null, got {arrive_wall_m!r}")
+        self.arrive_wall_m = None if arrive_wall_m is None else float(arrive_wall_m)
         if not (math.isfinite(step_scale) and 0.0 < step_scale <= 1.0):
             raise ForesightError(f"warp: step_scale must be in (0, 1], got {step_scale!r}")
         self.step_scale = float(step_scale)
@@ -164,6 +171,8 @@ class WarpForesight:
             y = model(x, torch.tensor([model.prompt_index(prompt)]))
         params = WarpParams.from_array(model.denormalise(y)[0])
         arrived = params.motion_m < self.arrive_m and abs(params.dyaw_rad) < self.arrive_rad
+        if self.arrive_wall_m is not None and params.wall_distance_m <= self.arrive_wall_m:
+            arrived = True  # the wall is as near as the expert's last view: in front of the door
         if arrived:
             out = np.array(rgb, copy=True)
         else:
