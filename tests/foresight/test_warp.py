@@ -7,6 +7,7 @@ import asyncio
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pybullet as pb
@@ -201,3 +202,23 @@ def test_training_on_a_tiny_rendered_set_gives_a_model_that_flies_the_backend(
     # A training run refuses a held-out set, and a folder of another kind.
     with pytest.raises(ValueError, match="seeds < 1,000,000"):
         train_warp(val, tmp_path / "run2", cfg, progress=lambda s: None)
+
+
+def test_arrive_wall_m_arrives_when_the_predicted_wall_is_near(tmp_path: Path) -> None:
+    model = _tiny_model(tmp_path / "m")  # its wall distance is about 2.5 m (target_mean)
+    frame = _frame()
+
+    async def imagine(**kw: object) -> Any:
+        fs = FORESIGHTS.create("warp", model_dir=str(model), arrive_m=0.0, **kw)
+        await fs.load()  # type: ignore[attr-defined]
+        sub = await fs.imagine(Observation(frame), "cross the door")
+        await fs.close()
+        return sub
+
+    near = asyncio.run(imagine(arrive_wall_m=50.0))
+    assert near.info["arrived"] and np.array_equal(near.rgb, frame.rgb)
+    far = asyncio.run(imagine(arrive_wall_m=0.01))
+    assert not far.info["arrived"]
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ForesightError, match="arrive_wall_m"):
+            FORESIGHTS.create("warp", model_dir=str(model), arrive_wall_m=bad)
