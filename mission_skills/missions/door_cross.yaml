@@ -4,7 +4,7 @@
 #
 # Copy this file to write your own mission. The whole file is validated before anything is
 # sent to the vehicle; an error names file:line, the field and the value, e.g.
-#   door_cross.yaml:107: steps[3].forward.speed_m_s: must be > 0, got -1.0
+#   door_cross.yaml:108: steps[3].forward.speed_m_s: must be > 0, got -1.0
 # Unknown fields are errors, so a typo never silently falls back to a default.
 #
 # Units are in the names: _m metres, _m_s metres per second, _deg degrees, _s seconds.
@@ -40,6 +40,7 @@ foresight:
     arrive_m: 0.2               # a predicted step shorter than this (and arrive_deg) means
     arrive_deg: 5.0             # "in front of the door": the subgoal is the view itself
     step_scale: 0.5             # each subgoal is half the predicted move: re-imagined twice as often
+    arrive_wall_m: 1.2          # ... or when the wall it predicts is as near as the expert's last view
 
 # The safety governor's limits (i2s_flight/safety.py). Every setpoint passes the governor;
 # anything left out keeps its default. The mission is refused if a step asks for more
