@@ -82,12 +82,14 @@ def servo_log_records(flight_log: Path) -> list[dict[str, Any]]:
     try:
         with open(flight_log, encoding="utf-8") as f:
             for line in f:
-                if '"kind":"servo"' not in line:
+                if '"servo"' not in line:  # cheap pre-filter; the kind is checked parsed
                     continue
                 try:
-                    out.append(json.loads(line))
+                    rec = json.loads(line)
                 except ValueError:
                     continue
+                if isinstance(rec, dict) and rec.get("kind") == "servo":
+                    out.append(rec)
     except OSError:
         pass
     return out

@@ -163,3 +163,19 @@ def write_results(
         if ablation is not None:
             ablation.plot(out / "plots")
     return rows
+
+
+def rewrite_table(folder: Path) -> bool:
+    """Rewrite a door folder's ``table.md`` and ``results.json`` from its episode records with
+    today's report (e.g. the servo figures, read from the runs' flight logs where a record
+    predates them); plots are left as they are. False for a folder that is not a door
+    evaluation's."""
+    try:
+        data = json.loads((folder / "results.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    if data.get("tasks") or "episodes" not in data or "methods" not in data:
+        return False  # a reach evaluation (its own report) or not a results folder
+    records = [EpisodeRecord.from_json(e) for e in data["episodes"]]
+    write_results(folder, records, dict(data["methods"]), list(data.get("seeds", [])), plots=False)
+    return True

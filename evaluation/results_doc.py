@@ -3,7 +3,9 @@
 ``i2s-flight eval doc RESULTS_DIR [RESULTS_DIR ...] --to docs/results.md`` copies each
 folder's plots next to the page (``docs/results/<folder name>/``) and writes the page:
 per folder (a door or a reach evaluation) its table, the command that made it (from
-``eval.json``), the seeds, and the plots. Rerunning on the same folders writes the same page.
+``eval.json``), the seeds, and the plots. A door folder's table is first rewritten from its
+episode records by today's report (so older folders get the servo figures too, from their
+runs' flight logs). Rerunning on the same folders writes the same page.
 
 ``--keep NAME`` carries the section ``## NAME`` of the page being replaced over as it
 was (its folder may be gone: an earlier machine's run), under a generated note, after the
@@ -28,6 +30,9 @@ the commands below to reproduce a section, then regenerate this page).
 
 
 def _section(folder: Path, page: Path) -> str:
+    from evaluation.report import rewrite_table
+
+    rewrite_table(folder)  # today's report of the folder's records (a door folder)
     table_path = folder / "table.md"
     if not table_path.is_file():
         raise ValueError(f"{folder}: no table.md (run i2s-flight eval first)")

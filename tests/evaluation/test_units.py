@@ -131,3 +131,46 @@ def test_method_options_reach_the_backend_and_show_in_the_spec(tmp_path: Path) -
     ):
         with pytest.raises(ValueError, match=msg):
             apply_method_options(ms, [bad])
+
+
+def test_servo_figures_in_the_table_also_for_records_from_before_them(tmp_path: Path) -> None:
+    """Issue 15: per-subgoal convergence under Table I; an older record (no ``servo``) gets
+    them from its run's flight log when `eval doc` rewrites the folder's table."""
+    import json
+
+    from evaluation.report import rewrite_table
+
+    run = tmp_path / "runs" / "oracle" / "1"
+    run.mkdir(parents=True)
+    lines = []
+    for k, pes in enumerate(([3000.0, 1500.0, 600.0], [2500.0, 2700.0, 900.0])):
+        for i, pe in enumerate(pes):
+            lines.append(
+                {
+                    "kind": "servo",
+                    "t_s": 10 * k + 0.1 * i,
+                    "subgoal": k,
+                    "step": i,
+                    "photometric_error": pe,
+                    "v_m_s": [0.1 * i, 0.0, 0.0],
+                }
+            )
+    (run / "flight.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    old = EpisodeRecord("oracle", 1, True, "crossed", 0, 20.0, 2, run_dir=str(run))
+    assert old.servo == []
+    (tmp_path / "results.json").write_text(
+        json.dumps({"seeds": [1], "methods": {"oracle": "oracle"}, "episodes": [old.to_json()]})
+    )
+    assert rewrite_table(tmp_path)
+    table = (tmp_path / "table.md").read_text()
+    assert "Servo convergence per subgoal" in table
+    row = next(line for line in table.splitlines() if line.startswith("| oracle | 2 |"))
+    assert "| 50% |" in row  # one of the two subgoals ended under eps_phi 650
+    summary = json.loads((tmp_path / "results.json").read_text())["summary"][0]["servo"]
+    assert summary["subgoals"] == 2 and summary["median_final_pe"] == 750.0
+    assert summary["median_rise_fall"] == pytest.approx((0.0 + 200 / 1800) / 2)
+    # a reach folder (its own report) is left alone
+    reach = tmp_path / "reach"
+    reach.mkdir()
+    (reach / "results.json").write_text(json.dumps({"tasks": ["charger"], "episodes": []}))
+    assert not rewrite_table(reach)
