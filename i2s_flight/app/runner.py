@@ -14,6 +14,7 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
+from i2s_flight.app.flightlog import to_jsonable
 from i2s_flight.app.runtime import FlightFault
 from i2s_flight.autopilot.base import AutopilotError
 from i2s_flight.camera.base import CameraError
@@ -80,7 +81,7 @@ async def run_mission(mission: AnyMission, ctx: SkillContext) -> MissionReport:
                 result.detail,
                 t0,
                 rt.now(),
-                _jsonable(result.data),
+                to_jsonable(result.data),  # nested too: the servo's per-subgoal figures
                 judge,
             )
         )
@@ -104,15 +105,3 @@ async def _safe_end(ctx: SkillContext) -> str:
 def _log_skill(ctx: SkillContext, index: int, name: str, status: str, **extra: Any) -> None:
     if ctx.flightlog is not None:
         ctx.flightlog.skill(name, status, index=index, **extra)
-
-
-def _jsonable(data: dict[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in data.items():
-        if isinstance(v, (int, float, str, bool)) or v is None:
-            out[k] = v
-        elif isinstance(v, (list, tuple)):
-            out[k] = [float(x) if isinstance(x, (int, float)) else str(x) for x in v]
-        else:
-            out[k] = str(v)
-    return out

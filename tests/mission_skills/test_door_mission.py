@@ -102,6 +102,12 @@ def test_the_oracle_flies_the_paper_door_from_its_drawn_start(
     r = _fly(ci_mission, tmp_path, "door", seed=HELD_OUT[0], foresight="oracle", deterministic=True)
     assert r["outcome"] == "crossed" and r["exit_code"] == EXIT_OK, r.get("report")
     assert r["sitl_privileged"] is True
+    # the servo's per-subgoal figures reach the summary as records (issue 15)
+    (step,) = [s for s in r["report"]["steps"] if s["skill"] == "imagine_servo"]
+    servo = step["data"]["servo"]
+    assert servo and all(isinstance(s, dict) and s["steps"] > 0 for s in servo)
+    assert step["data"]["servo_s"] == pytest.approx(sum(s["duration_s"] for s in servo))
+    assert any(s["reached"] for s in servo)
 
 
 @pytest.mark.flight
