@@ -325,6 +325,13 @@ class MavlinkAutopilot:
         )
         self._reader.start()
         self._heartbeat_task = asyncio.create_task(self._heartbeat_loop(), name="mavlink-heartbeat")
+        if self.url.listens:  # nothing else is said while an autopilot has to find us
+            log.info(
+                "waiting up to %.0f s for an autopilot's HEARTBEAT on %s (it sends to this "
+                "port: PX4 SITL's offboard link, a telemetry radio's forward)",
+                timeout_s,
+                self.url,
+            )
         try:
             await asyncio.wait_for(self._heard.wait(), timeout_s)
         except TimeoutError:

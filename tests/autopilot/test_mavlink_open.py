@@ -60,3 +60,15 @@ def test_a_tcp_autopilot_that_listens_late_is_reached() -> None:
         for c in accepted:
             c.close()
         server.close()
+
+
+def test_waiting_on_udpin_says_what_for_and_where(caplog: pytest.LogCaptureFixture) -> None:
+    from i2s_flight.autopilot.base import ConnectionTimeout
+
+    port = _free_port()
+    ap = MavlinkAutopilot(f"udpin://127.0.0.1:{port}")
+    with caplog.at_level("INFO", logger="i2s_flight.autopilot.mavlink"):
+        with pytest.raises(ConnectionTimeout):
+            asyncio.run(ap.connect(timeout_s=0.5))
+    said = [r.getMessage() for r in caplog.records if "waiting up to" in r.getMessage()]
+    assert said and f"udpin://127.0.0.1:{port}" in said[0] and "HEARTBEAT" in said[0]
