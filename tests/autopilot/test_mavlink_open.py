@@ -67,8 +67,10 @@ def test_waiting_on_udpin_says_what_for_and_where(caplog: pytest.LogCaptureFixtu
 
     port = _free_port()
     ap = MavlinkAutopilot(f"udpin://127.0.0.1:{port}")
-    with caplog.at_level("INFO", logger="i2s_flight.autopilot.mavlink"):
-        with pytest.raises(ConnectionTimeout):
-            asyncio.run(ap.connect(timeout_s=0.5))
+    with (
+        caplog.at_level("INFO", logger="i2s_flight.autopilot.mavlink"),
+        pytest.raises(ConnectionTimeout),
+    ):
+        asyncio.run(ap.connect(timeout_s=0.5))
     said = [r.getMessage() for r in caplog.records if "waiting up to" in r.getMessage()]
     assert said and f"udpin://127.0.0.1:{port}" in said[0] and "HEARTBEAT" in said[0]
