@@ -17,7 +17,7 @@ FLOW_PROXIES = ["dfvs", "rtvs", "pybullet"]
 
 
 def test_all_registered_and_protocol() -> None:
-    assert set(DEPTH_PROXIES.names()) == {"constant", "dfvs", "pybullet", "rtvs", "true"}
+    assert set(DEPTH_PROXIES.names()) == {"constant", "dfvs", "motion", "pybullet", "rtvs", "true"}
     for name in DEPTH_PROXIES.names():
         assert isinstance(make_depth(name), DepthProxy)
 
