@@ -8,10 +8,15 @@ A run lives in ``<root>/<timestamp>_<name>/``::
       images/<sub>/*.png  frames, subgoals, ... (cv2.imwrite)
       plots/*.png         run_plots.plot_run(): photometric error and speeds per servo step
 
-Every line is flushed to the OS as it is written, so a killed process (SIGKILL, OOM)
-keeps every record written before the kill; ``os.fsync`` every ``fsync_every`` lines (and
-after every ``fault``) keeps them across a power cut too. :func:`read_log` drops a
-truncated last line.
+Nothing here blocks the caller (the asyncio loop, on the setpoint path): :meth:`FlightLog.write`
+turns the record into its JSON line and queues it; one writer thread per log writes the lines
+in order and flushes them to the OS whenever it has caught up, and at least every
+``FLUSH_INTERVAL_S`` (0.2 s) under a stream that never lets it catch up. So a killed process
+(SIGKILL, OOM) keeps every record written more than 0.2 s before the kill (plus however long
+the OS kept the writer thread off the CPU); usually all but the last few milliseconds.
+``os.fsync`` every ``fsync_every`` lines (and after every ``fault``) keeps them across a power
+cut too. :meth:`FlightLog.close` (or interpreter exit) drains the queue, fsyncs and closes.
+:func:`read_log` drops a truncated last line.
 
 Record kinds and the fields their helpers write:
 
@@ -28,14 +33,18 @@ Non-finite floats are written as the strings ``"nan"``, ``"inf"``, ``"-inf"`` (s
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import dataclasses
 import json
 import math
 import os
+import queue
 import re
 import threading
 import time
 import traceback
+import weakref
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from datetime import datetime, timezone
 from pathlib import Path
@@ -51,6 +60,9 @@ if TYPE_CHECKING:
 KINDS: tuple[str, ...] = ("setpoint", "telemetry", "servo", "subgoal", "skill", "event", "fault")
 LOG_NAME = "flight.jsonl"
 SUMMARY_NAME = "summary.json"
+FLUSH_INTERVAL_S = 0.2
+"""The writer thread flushes at least this often while lines keep coming (and at once when
+it has caught up): the most a SIGKILL loses, the OS's scheduling aside."""
 
 _SAFE_NAME = re.compile(r"[^A-Za-z0-9_.-]+")
 
@@ -92,11 +104,12 @@ def _command(cmd: BodyVelocityCommand) -> dict[str, Any]:
 
 
 class FlightLog:
-    """Append-only JSONL log; one JSON object per line, flushed as it goes.
+    """Append-only JSONL log; one JSON object per line, written by a thread of its own.
 
     ``clock`` gives ``t_s`` (seconds) for records written without one: pass the sim clock
     in simulation; the default is a monotonic clock that reads 0 when the log opens.
     ``fsync_every``: ``os.fsync`` after this many lines (1: every line; 0: only on close).
+    ``flush_interval_s``: see :data:`FLUSH_INTERVAL_S`.
     Thread-safe. Use as a context manager or call :meth:`close`.
     """
 
@@ -106,9 +119,12 @@ class FlightLog:
         *,
         clock: Callable[[], float] | None = None,
         fsync_every: int = 20,
+        flush_interval_s: float = FLUSH_INTERVAL_S,
     ) -> None:
         if fsync_every < 0:
             raise ValueError(f"FlightLog.fsync_every: must be >= 0, got {fsync_every}")
+        if not flush_interval_s > 0:
+            raise ValueError(f"FlightLog.flush_interval_s: must be > 0, got {flush_interval_s}")
         self.path = Path(path)
         if clock is None:
             t0 = time.monotonic()
@@ -117,12 +133,21 @@ class FlightLog:
                 return time.monotonic() - t0
 
         self._clock = clock
-        self._fsync_every = fsync_every
-        self._unsynced = 0
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # orders the queue; taken for a put, never for I/O
+        self._closed = False
+        self._error: BaseException | None = None
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "x", encoding="utf-8")  # noqa: SIM115 (closed in close())
-        self.lines_written = 0
+        file = open(self.path, "x", encoding="utf-8")  # noqa: SIM115 (the writer closes it)
+        self._queue: queue.SimpleQueue[tuple[str, bool] | None] = queue.SimpleQueue()
+        self._writer = threading.Thread(
+            target=_write_lines,
+            args=(file, self._queue, fsync_every, flush_interval_s, self._failed),
+            name=f"flightlog-{self.path.name}",
+            daemon=True,  # closed at exit by _close_open_logs, before daemons are stopped
+        )
+        self.lines_written = 0  # lines accepted (queued); the writer thread writes them in order
+        self._writer.start()
+        _OPEN_LOGS.add(self)
         self.event(
             "log opened",
             wall_time_utc=datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
@@ -131,10 +156,14 @@ class FlightLog:
 
     @property
     def closed(self) -> bool:
-        return self._file.closed
+        return self._closed
+
+    def _failed(self, error: BaseException) -> None:
+        self._error = error
 
     def write(self, kind: str, /, *, t_s: float | None = None, **fields: Any) -> dict[str, Any]:
-        """Write one record ``{"t_s", "kind", **fields}`` and return it (as written)."""
+        """Queue one record ``{"t_s", "kind", **fields}`` and return it (as it will be
+        written). Never waits for the disk; raises if the writer thread has failed."""
         if kind not in KINDS:
             raise ValueError(f"FlightLog.write: kind must be one of {KINDS}, got {kind!r}")
         for reserved in ("t_s", "kind"):
@@ -147,15 +176,12 @@ class FlightLog:
         record.update(to_jsonable(fields))
         line = json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n"
         with self._lock:
-            if self._file.closed:
+            if self._closed:
                 raise ValueError(f"FlightLog {self.path}: write after close")
-            self._file.write(line)
-            self._file.flush()  # in the OS now: survives the process being killed
+            if self._error is not None:
+                raise OSError(f"FlightLog {self.path}: the writer failed: {self._error}")
+            self._queue.put((line, kind == "fault"))
             self.lines_written += 1
-            self._unsynced += 1
-            if kind == "fault" or (self._fsync_every and self._unsynced >= self._fsync_every):
-                os.fsync(self._file.fileno())
-                self._unsynced = 0
         return record
 
     # Helpers, one per kind: the fields other modules and plot_run() rely on.
@@ -233,12 +259,17 @@ class FlightLog:
         return self.write("fault", t_s=t_s, message=message, **extra)
 
     def close(self) -> None:
+        """Write what is queued, fsync, close the file; blocks until done (call it off the
+        loop, ``await asyncio.to_thread(log.close)``, where a flight's loop still runs)."""
         with self._lock:
-            if self._file.closed:
+            if self._closed:
                 return
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+            self._closed = True
+            self._queue.put(None)
+        self._writer.join()
+        _OPEN_LOGS.discard(self)
+        if self._error is not None:
+            raise OSError(f"FlightLog {self.path}: the writer failed: {self._error}")
 
     def __enter__(self) -> FlightLog:
         return self
@@ -252,6 +283,60 @@ class FlightLog:
         if exc is not None and not self.closed and not isinstance(exc, KeyboardInterrupt):
             self.fault("unhandled exception", exc=exc)
         self.close()
+
+
+def _write_lines(
+    file: Any,
+    lines: queue.SimpleQueue[tuple[str, bool] | None],
+    fsync_every: int,
+    flush_interval_s: float,
+    failed: Callable[[BaseException], None],
+) -> None:
+    """The writer thread: take what is queued (up to ``_BATCH`` lines, or what came within
+    ``flush_interval_s``), write it in queue order in one go and flush it; fsync every
+    ``fsync_every`` lines and after a fault; at the ``None`` that :meth:`FlightLog.close`
+    queues, fsync and close."""
+    unsynced = 0
+    end = False
+    try:
+        while not end:
+            batch = [lines.get()]
+            started = time.monotonic()
+            while batch[-1] is not None and len(batch) < _BATCH:
+                try:
+                    batch.append(lines.get_nowait())
+                except queue.Empty:
+                    break
+                if time.monotonic() - started >= flush_interval_s:
+                    break
+            end = batch[-1] is None
+            items = [item for item in batch if item is not None]
+            file.write("".join(line for line, _ in items))
+            file.flush()  # in the OS now: survives the process being killed
+            unsynced += len(items)
+            if end or any(sync for _, sync in items) or 0 < fsync_every <= unsynced:
+                os.fsync(file.fileno())
+                unsynced = 0
+    except BaseException as e:  # the disk is full, ...: the next write() raises it
+        failed(e)
+        while not end:  # let close() find the end
+            end = lines.get() is None
+    finally:
+        file.close()
+
+
+_BATCH = 1000
+"""Most lines the writer thread takes per write and flush."""
+
+_OPEN_LOGS: weakref.WeakSet[FlightLog] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_logs() -> None:
+    """A log nobody closed still reaches the disk when the interpreter exits."""
+    for flight_log in list(_OPEN_LOGS):
+        with contextlib.suppress(OSError):  # the writer failed: what it wrote stays
+            flight_log.close()
 
 
 def iter_log(path: str | Path) -> Iterator[dict[str, Any]]:
@@ -339,6 +424,8 @@ class RunFolder:
         """Write ``images/<subfolder>/<name>.png`` and return its path relative to the run.
 
         ``image``: HxWx3 uint8 (RGB unless ``rgb=False``), HxW uint8 or HxW uint16.
+        Encodes and writes here (a few ms): from the event loop, call it in a thread
+        (``await asyncio.to_thread(run.save_image, ...)``).
         """
         import cv2  # lazy: cv2 is slow to import and only needed here
 

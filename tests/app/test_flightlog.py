@@ -12,70 +12,106 @@ import textwrap
 import time
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 import pytest
 
-from i2s_flight.app.flightlog import FlightLog, RunFolder, read_log
+from i2s_flight.app.flightlog import FLUSH_INTERVAL_S, FlightLog, RunFolder, read_log
 from i2s_flight.app.run_plots import plot_run
 from i2s_flight.safety import SafetyLimits, VehicleSnapshot, govern
 from i2s_flight.types import BodyVelocityCommand, Twist
 
+KILL_SLACK_S = 0.3
+
 WRITER = textwrap.dedent(
     """\
-    import sys, time
-    from i2s_flight.app.flightlog import FlightLog
+    import json, os, signal, sys, time
+    from i2s_flight.app.flightlog import FLUSH_INTERVAL_S, FlightLog
 
-    log = FlightLog(sys.argv[1], fsync_every=0)  # no fsync: flushing alone must survive a kill
+    log = FlightLog(sys.argv[1], clock=time.monotonic, fsync_every=0)  # flushing alone
     for i in range(300):
         log.event("tick", i=i)
-    print("ready", flush=True)  # 300 ticks were written: all of them must survive the kill
+    written = []  # (i, when write() returned) of each telemetry record
     if sys.argv[2] == "idle":
-        time.sleep(60)  # nothing more is written: no later write can push a buffer out
-    i = 0
-    while True:  # busy: keep writing long lines until killed
-        log.write("telemetry", i=i, pad="x" * 5000)
-        i += 1
+        time.sleep(FLUSH_INTERVAL_S + 0.3)  # nothing more is written: all 300 must survive
+    else:
+        pause = {"busy": 0.0, "fast": 0.001}[sys.argv[2]]  # fast: 1 kHz, 20x the setpoints
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            log.write("telemetry", i=len(written), pad="x" * 2000)
+            written.append(time.monotonic())
+            if pause:
+                time.sleep(pause)
+    print(json.dumps({"t_kill": time.monotonic(), "written": written}), flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)
     """
 )
 
 
-def _run_and_kill(path: Path, mode: str, min_size: int) -> None:
-    proc = subprocess.Popen(
+def _run_and_kill(path: Path, mode: str) -> dict[str, Any]:
+    """The writer's own account: when it killed itself and when each write returned."""
+    proc = subprocess.run(
         [sys.executable, "-c", WRITER, str(path), mode],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        capture_output=True,
         text=True,
+        timeout=60,
     )
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert line.strip() == "ready", proc.stderr.read() if proc.stderr else ""
-        deadline = time.monotonic() + 5.0
-        while path.stat().st_size < min_size and time.monotonic() < deadline:
-            time.sleep(0.005)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
-    assert proc.returncode == -signal.SIGKILL
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    account: dict[str, Any] = json.loads(proc.stdout)
+    return account
 
 
-@pytest.mark.parametrize("mode", ["idle", "busy"])
-def test_a_killed_writer_leaves_a_readable_log_up_to_the_kill(tmp_path: Path, mode: str) -> None:
+@pytest.mark.parametrize("mode", ["idle", "fast", "busy"])
+def test_a_killed_writer_loses_at_most_its_last_flush_interval(tmp_path: Path, mode: str) -> None:
     path = tmp_path / "flight.jsonl"
-    _run_and_kill(path, mode, min_size=300_000 if mode == "busy" else 0)
+    account = _run_and_kill(path, mode)
     records = read_log(path)
     assert records[0]["kind"] == "event" and records[0]["message"] == "log opened"
     ticks = [r["i"] for r in records if r.get("message") == "tick"]
     assert ticks == list(range(300))
     tel = [r["i"] for r in records if r["kind"] == "telemetry"]
-    assert tel == list(range(len(tel)))  # no gap, no duplicate
-    assert (len(tel) > 0) == (mode == "busy")
+    assert tel == list(range(len(tel)))  # in order: no gap, no duplicate
     assert all(isinstance(r["t_s"], float) for r in records)
+    written, t_kill = account["written"], account["t_kill"]
+    assert (len(written) > 0) == (mode != "idle")
+    if len(tel) < len(written):  # what was lost was written in the last interval
+        lost_s = t_kill - written[len(tel)]
+        # The thread flushes when caught up and at least every FLUSH_INTERVAL_S; the rest
+        # is how long a loaded 2-core machine keeps it off the CPU.
+        assert lost_s <= FLUSH_INTERVAL_S + KILL_SLACK_S, (
+            f"{len(written) - len(tel)} of {len(written)} records lost: "
+            f"the oldest was written {lost_s:.3f} s before the kill"
+        )
+
+
+def test_write_never_waits_for_the_disk_and_close_writes_everything(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import i2s_flight.app.flightlog as flightlog
+
+    real_fsync = os.fsync
+
+    def slow_fsync(fd: int) -> None:  # a disk that takes 0.2 s per fsync
+        time.sleep(0.2)
+        real_fsync(fd)
+
+    monkeypatch.setattr(flightlog.os, "fsync", slow_fsync)
+    path = tmp_path / "f.jsonl"
+    log = FlightLog(path, clock=time.monotonic, fsync_every=1)  # fsync every line
+    t0 = time.perf_counter()
+    for i in range(5000):
+        log.event("tick", i=i)
+    log.fault("a fault is fsync'd at once, but not by the caller")
+    took_s = time.perf_counter() - t0
+    assert took_s < 1.0, f"5,001 writes took {took_s:.2f} s: write() waited for the disk"
+    log.close()  # drains the queue: every record, in order
+    records = read_log(path)
+    assert [r["i"] for r in records if r.get("message") == "tick"] == list(range(5000))
+    assert records[-1]["kind"] == "fault" and log.closed
+    with pytest.raises(ValueError, match="write after close"):
+        log.event("late")
 
 
 def test_truncated_last_line_is_dropped_but_a_bad_middle_line_raises(tmp_path: Path) -> None:
