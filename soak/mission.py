@@ -183,7 +183,7 @@ async def fly_mission(
         flightlog.event("connected", url=env.app_url, autopilot=ap.name)
         camera = DropoutCamera(build_camera(mission, flight_env), env.targets.camera)
         await camera.start()
-        inner = build_foresight(mission, flight_env)
+        inner = await asyncio.to_thread(build_foresight, mission, flight_env)  # may query
         assert inner is not None
         foresight = DelayedForesight(inner, env.targets.foresight)
         T_body_cam = mount_of(mission.camera).T_body_cam
@@ -230,7 +230,7 @@ async def fly_mission(
         result.t_end_wall = time.monotonic()
         flightlog.event("mission ended", outcome=result.outcome, failure=result.failure)
         injector.flightlog = None
-        flightlog.close()
+        await asyncio.to_thread(flightlog.close)  # drains the writer thread, fsyncs
     return result
 
 

@@ -311,7 +311,8 @@ async def _fly_async(
             if sitl is not None
             else mission.camera.options.get("endpoint", "tcp/127.0.0.1:7447")
         )
-        session = open_session(ZenohSettings.client(endpoint))
+        # Zenoh's calls block (opening a session, a world query of up to 5 s): in threads.
+        session = await asyncio.to_thread(open_session, ZenohSettings.client(endpoint))
         env = FlightEnv(
             session=session,
             simulated=sitl is not None,
@@ -319,7 +320,7 @@ async def _fly_async(
         )
         camera = build_camera(mission, env)
         await camera.start()
-        foresight = build_foresight(mission, env, opts.foresight)
+        foresight = await asyncio.to_thread(build_foresight, mission, env, opts.foresight)
         if foresight is not None:
             await warm_up(foresight)  # weights load on the ground, not in the first subgoal
         # In lockstep the simulator pauses for the app, so frames arrive as fast as both
@@ -405,8 +406,8 @@ async def _fly_async(
                     log.debug("close failed", exc_info=True)
         await ap.close()
         if session is not None:
-            session.close()
-        flightlog.close()
+            await asyncio.to_thread(session.close)
+        await asyncio.to_thread(flightlog.close)  # drains the writer thread, fsyncs
 
 
 def _frame_clock_report(rt: Any) -> dict[str, Any]:

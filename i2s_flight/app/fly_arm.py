@@ -194,7 +194,7 @@ async def fly_arm_async(
                 link.ack(first_frame - 1)
         await _wait_state(link, mission.robot.connect_timeout_s)
         flightlog.event("connected", endpoint=endpoint, simulated=simulated, world=world)
-        foresight = build_foresight(mission, env, opts.foresight)
+        foresight = await asyncio.to_thread(build_foresight, mission, env, opts.foresight)
         if foresight is not None:
             await warm_up(foresight)  # weights load on the ground, not in the first subgoal
         rt = ArmRuntime(
@@ -259,7 +259,7 @@ async def fly_arm_async(
             link.close()
         if session is not None:
             await asyncio.to_thread(session.close)
-        flightlog.close()
+        await asyncio.to_thread(flightlog.close)  # drains the writer thread, fsyncs
 
 
 __all__ = ["EXIT_INVALID", "fly_arm", "fly_arm_async", "servo_judge"]

@@ -95,7 +95,8 @@ FORESIGHT_BUILDERS: Registry[Foresight] = Registry("foresight builder")
 
 
 def world_info(env: FlightEnv, timeout_s: float = 5.0) -> dict[str, Any]:
-    """The simulator's world (door geometry), through its privileged queryable."""
+    """The simulator's world (door geometry), through its privileged queryable.
+    Blocks up to ``timeout_s``: call it in a thread, never on the event loop."""
     for reply in env.session.get(keys.world_info(env.vehicle), timeout=timeout_s):
         if reply.ok is not None:
             return dict(json.loads(reply.ok.payload.to_bytes()))
@@ -241,7 +242,10 @@ def build_arm_cameras(mission: ArmMission, env: ArmEnv) -> tuple[Camera, Camera 
 
 
 def build_foresight(mission: AnyMission, env: Any, override: str | None = None) -> Foresight | None:
-    """The mission's foresight (or ``override``), through the builders of its kind."""
+    """The mission's foresight (or ``override``), through the builders of its kind.
+
+    Blocks: a builder may query the simulator (:func:`world_info`, up to 5 s). From the
+    event loop call it in a thread: ``await asyncio.to_thread(build_foresight, ...)``."""
     if mission.foresight is None and override is None:
         return None
     name = override or (mission.foresight.backend if mission.foresight else "")
