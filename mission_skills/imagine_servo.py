@@ -70,9 +70,16 @@ class ImagineServo:
         rt = ctx.robot
         rt.hold("skill_hold")
         observation = Observation(frame, rt.aux_frames())
-        task = asyncio.ensure_future(ctx.foresight.imagine(observation, self.step.prompt))
+        # Owned here: cancelled and awaited in the finally below, whatever way this ends.
+        task = asyncio.create_task(
+            ctx.foresight.imagine(observation, self.step.prompt), name="imagine"
+        )
         if rt.frame_clocked:
-            return await self._imagine_frozen(ctx, task, frame), frame.index
+            try:
+                return await self._imagine_frozen(ctx, task, frame), frame.index
+            finally:
+                task.cancel()  # a no-op once it has finished
+                await asyncio.gather(task, return_exceptions=True)
         timeout_s = min(ctx.foresight_timeout_s, max(0.0, deadline_s - rt.now()))
         start_wall, start_t = time.monotonic(), rt.now()
         last = frame.index
@@ -96,9 +103,8 @@ class ImagineServo:
                     await asyncio.sleep(0)
             return task.result(), last
         finally:
-            if not task.done():
-                task.cancel()
-                await asyncio.gather(task, return_exceptions=True)
+            task.cancel()  # a no-op once it has finished; a failure is retrieved either way
+            await asyncio.gather(task, return_exceptions=True)
 
     async def _imagine_frozen(
         self, ctx: SkillContext, task: asyncio.Future[Subgoal], frame: Frame
@@ -146,7 +152,7 @@ class ImagineServo:
                     rt.hold("skill_hold")
                     raise rt.fault("foresight", str(e)) from e
                 if ctx.run is not None:
-                    ctx.run.save_image("subgoals", f"{k:03d}", subgoal.rgb)
+                    await asyncio.to_thread(ctx.run.save_image, "subgoals", f"{k:03d}", subgoal.rgb)
                 diff = subgoal_difference(previous, subgoal) if previous is not None else math.inf
                 if ctx.flightlog is not None:
                     ctx.flightlog.write(
@@ -175,7 +181,7 @@ class ImagineServo:
                 servo.append(figures)
                 reached = rt.latest_frame
                 if ctx.run is not None and reached is not None:
-                    ctx.run.save_image("reached", f"{k:03d}", reached.rgb)
+                    await asyncio.to_thread(ctx.run.save_image, "reached", f"{k:03d}", reached.rgb)
         rt.hold("skill_hold")
         return SkillResult(
             True,

@@ -184,7 +184,9 @@ class SkillImages(Protocol):
     (:class:`i2s_flight.app.flightlog.RunFolder`) is one."""
 
     def save_image(self, subfolder: str, name: str, image: np.ndarray, *, rgb: bool = True) -> Path:
-        """Write ``images/<subfolder>/<name>.png``; returns its path relative to the run."""
+        """Write ``images/<subfolder>/<name>.png``; returns its path relative to the run.
+        Encodes and writes on the caller's thread: from a skill, call it in a thread
+        (``await asyncio.to_thread(ctx.run.save_image, ...)``)."""
         ...
 
 
