@@ -69,7 +69,8 @@ class WallClock:
                 callback()
                 await asyncio.sleep(period_s)
 
-        return asyncio.ensure_future(loop())
+        # The caller owns it (cancels and awaits it): see Clock.repeat.
+        return asyncio.create_task(loop(), name="wall-clock-repeat")
 
 
 class _Callback:

@@ -68,13 +68,16 @@ class FaultScope:
         self._abort.clear()
 
     async def abortable(self, coro: Coroutine[Any, Any, T]) -> T:
-        """Run ``coro`` until it finishes or an abort arrives (then it is cancelled)."""
+        """Run ``coro`` until it finishes or an abort arrives (then it is cancelled).
+
+        Both tasks are owned here: neither outlives the call, whatever way it ends (the
+        skill's result, an abort, an outer cancel), and the skill's exception is raised."""
         self.check()
-        task = asyncio.ensure_future(coro)
+        task = asyncio.create_task(coro, name="skill")
         # Whatever way this ends (abort, outer cancel), the skill's exception is retrieved.
         task.add_done_callback(_retrieve)
         self._adopt(task)
-        waiter = asyncio.ensure_future(self._abort.wait())
+        waiter = asyncio.create_task(self._abort.wait(), name="abort-waiter")
         try:
             done, _ = await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
             if task in done:
@@ -86,7 +89,7 @@ class FaultScope:
             waiter.cancel()
             if not task.done():
                 task.cancel()
-                await asyncio.gather(task, return_exceptions=True)
+            await asyncio.gather(waiter, task, return_exceptions=True)
 
     def _adopt(self, task: asyncio.Task[Any]) -> None:
         """The calling task now waits for ``task`` (a skill run by :meth:`abortable`); a

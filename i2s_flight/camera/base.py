@@ -275,11 +275,12 @@ class BufferedCamera:
             if left > 0:
                 # Not asyncio.wait_for: before Python 3.12 it swallows a cancellation that
                 # comes as the event fires, and a cancelled consumer would run on for ever.
-                waiter = asyncio.ensure_future(event.wait())
+                waiter = asyncio.create_task(event.wait(), name=f"camera-{self.name}-wait")
                 try:
                     done, _ = await asyncio.wait({waiter}, timeout=left)
                 finally:
-                    waiter.cancel()
+                    waiter.cancel()  # owned: cancelled and awaited whatever way this ends
+                    await asyncio.gather(waiter, return_exceptions=True)
                 if done:
                     continue
             age = self.age_s()
