@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import importlib
 import logging
 import math
 import signal
@@ -132,6 +133,11 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
             sitl.start()
             connection = sitl.url
         progress = Progress(console, opts.live)
+        # Before the loop runs: an import reads and compiles files, and a full collection
+        # walks the whole heap (80 ms here); in the loop both would hold up the streams.
+        for module in _FLIGHT_MODULES:
+            importlib.import_module(module)
+        gc.collect()
         report, code = asyncio.run(
             _fly_async(mission, opts, connection, sitl, run, progress, signing)
         )
@@ -272,6 +278,18 @@ def _check_signing(mission: Mission, opts: FlyOptions) -> Any:
     return key
 
 
+_FLIGHT_MODULES = (
+    "i2s_flight.app.runner",
+    "i2s_flight.app.runtime",
+    "i2s_flight.app.wiring",
+    "i2s_flight.autopilot",
+    "i2s_flight.foresight.base",
+    "i2s_flight.link.config",
+    "mission_skills.skill",
+)
+"""What :func:`_fly_async` imports; :func:`fly` imports them before its loop starts."""
+
+
 async def _fly_async(
     mission: Mission,
     opts: FlyOptions,
@@ -291,10 +309,14 @@ async def _fly_async(
     from mission_skills.skill import SkillContext
 
     clock: list[Any] = [None]  # the log runs on the autopilot's (sim) time once connected
-    flightlog = run.open_log(clock=lambda: clock[0]() if clock[0] else 0.0)
+    # Opening creates the file and starts the log's writer thread: in a thread.
+    flightlog = await asyncio.to_thread(run.open_log, clock=lambda: clock[0]() if clock[0] else 0.0)
     session = None
     ap_options = {"signing": signing} if signing is not None else {}
-    ap = open_autopilot(opts.autopilot or mission.vehicle.autopilot, url, **ap_options)
+    # Building loads the backend's MAVLink dialect (0.1 s of imports): in a thread.
+    ap = await asyncio.to_thread(
+        open_autopilot, opts.autopilot or mission.vehicle.autopilot, url, **ap_options
+    )
     camera = foresight = None
     try:
         # 3. Connect: every wait has a timeout.
@@ -318,7 +340,7 @@ async def _fly_async(
             simulated=sitl is not None,
             lockstep=sitl is not None and sitl.options.lockstep,
         )
-        camera = build_camera(mission, env)
+        camera = await asyncio.to_thread(build_camera, mission, env)  # imports its backend
         await camera.start()
         foresight = await asyncio.to_thread(build_foresight, mission, env, opts.foresight)
         if foresight is not None:
@@ -372,8 +394,10 @@ async def _fly_async(
             foresight_timeout_s=foresight_timeout_s(mission),
         )
         # A full collection over torch/diffusers' objects can hold the GIL for 0.3-0.7 s:
-        # freeze what start-up allocated so the setpoint stream is never starved.
-        gc.collect()
+        # freeze what start-up allocated so the setpoint stream is never starved. No
+        # collection first (it would block the loop as long): the heap was collected before
+        # the loop started, and the little cyclic garbage made since stays (298 objects in
+        # a take-off-and-land).
         gc.freeze()
         loop = asyncio.get_running_loop()
         loop.add_signal_handler(signal.SIGINT, rt.abort, "SIGINT: hold, then land")

@@ -74,22 +74,24 @@ class ZenohCamera(BufferedCamera):
                     f"{self._settings}: {type(e).__name__}: {e}"
                 ) from e
         try:
-            self._subscriber = self._session.declare_subscriber(self.key, self._on_sample)
-            if self._lockstep:
-                self._ack_pub = self._session.declare_publisher(self.ack_key)
+            # Declaring blocks (it tells the network): in a thread, like opening the session.
+            await asyncio.to_thread(self._declare, self._session)
         except Exception as e:
             await self._close()
             raise CameraError(
                 f"camera {self.name!r}: cannot subscribe to {self.key}: {type(e).__name__}: {e}"
             ) from e
 
+    def _declare(self, session: Any) -> None:
+        self._subscriber = session.declare_subscriber(self.key, self._on_sample)
+        if self._lockstep:
+            self._ack_pub = session.declare_publisher(self.ack_key)
+
     async def _close(self) -> None:
-        for part in (self._subscriber, self._ack_pub):
-            if part is not None:
-                # A session that died first must not mask the caller's error.
-                with contextlib.suppress(Exception):
-                    part.undeclare()
+        parts = [p for p in (self._subscriber, self._ack_pub) if p is not None]
         self._subscriber = self._ack_pub = None
+        if parts:
+            await asyncio.to_thread(_undeclare, parts)
         if self._own_session and self._session is not None:
             session, self._session = self._session, None
             await asyncio.to_thread(session.close)
@@ -134,3 +136,10 @@ class ZenohCamera(BufferedCamera):
             f"intrinsics {K} differ from the expected {want} "
             "(the mission's camera settings do not match the stream)"
         )
+
+
+def _undeclare(parts: list[Any]) -> None:
+    for part in parts:
+        # A session that died first must not mask the caller's error.
+        with contextlib.suppress(Exception):
+            part.undeclare()
