@@ -377,6 +377,9 @@ class RTVS:
         """Adam steps on the network, then the best of a fresh batch: (action a (n,), info)."""
         S = self.n_samples
         train_rng = self.rng if self.dropout > 0 else None
+        if not np.all(np.isfinite(self.net.theta)):  # never fly on a broken network: renew it
+            self.net = DirectionalNet(self.dof.n_dof, self.rng, self.hidden, self.dropout)
+            self.adam = Adam(self.net.theta, self.lr, self.betas)
         for _ in range(self.iterations):
             x = self.rng.normal(self.mu, self.sigma, size=(S, NOISE_DIM))
             a, cache = self.net.forward(x, train_rng)
@@ -453,8 +456,11 @@ class RTVS:
             b, c, H = carry_on(G, b, c, H, self.dt_s, self.vehicle_tau_s, a_now)
         if self.damping > 0:  # Levenberg-Marquardt's diagonal damping of the fit
             G = G + self.damping * np.diag(np.diag(G))
-        if self.normalise_loss and c_px2 > 0:  # the loss of not moving is 1: see the class doc
-            G, b, c = G / c_px2, b / c_px2, c / c_px2
+        if self.normalise_loss:  # the loss of not moving is about 1: see the class doc
+            # floored at a 0.01 px rms flow: a subgoal already reached (no flow) with the
+            # vehicle still moving otherwise divides by ~0 and the network's weights blow up
+            scale = max(c_px2, c, 1e-4 * grid.n)
+            G, b, c = G / scale, b / scale, c / scale
         loss = QuadraticLoss(G, b, c, H)
         t_inter = time.perf_counter() - t
 

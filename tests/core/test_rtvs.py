@@ -463,3 +463,18 @@ def test_selection_mean_uses_the_network_at_the_mean_input() -> None:
     np.testing.assert_array_equal(again.twist.as_vector(), b.twist.as_vector())
     with pytest.raises(ValueError, match="RTVS.selection"):
         RTVS(selection="median")
+
+
+def test_a_reached_subgoal_with_the_vehicle_moving_keeps_the_network_finite() -> None:
+    """Zero target flow (the subgoal is the view) while the vehicle still moves: the loss's
+    normaliser is floored, so the network does not blow up (flights 1000019 and 1000023 of
+    door-paper-warp-servo-128 aborted on NaN twists), and a broken network is renewed."""
+    goal = frame_at(np.zeros(3), K=K)
+    obs = ServoObservation(goal, goal.rgb, previous=goal)
+    ctrl = RTVS(vehicle_tau_s=0.65, dof="multirotor4", depth="constant", seed=5)
+    for _ in range(20):
+        out = ctrl.step(obs, q_now=np.array([0.4, -0.1, 0.05, 0.1]))
+        assert np.all(np.isfinite(out.twist.as_vector()))
+    assert np.all(np.isfinite(ctrl.net.theta))
+    ctrl.net.theta[:] = np.nan
+    assert np.all(np.isfinite(ctrl.step(obs).twist.as_vector()))
