@@ -140,7 +140,7 @@ def _record_from_run(
     if error.startswith("timeout"):
         outcome = "timeout"
     success = code == 0 and outcome == "crossed"
-    if not success and outcome in ("running", "unknown"):
+    if not success and outcome in ("running", "unknown", "not_crossed"):
         outcome = "failed"  # the mission ended before the simulator judged the flight
     subgoals = None
     for step in (summary.get("report") or {}).get("steps", []):
