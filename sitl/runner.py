@@ -41,7 +41,7 @@ def run_sitl(
     from sitl.camera import CameraSpec
     from sitl.sim import SimConfig, Simulator
 
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)  # no 80-column wrap in a log file or CI
     try:
         spec = None
         if camera is not None:

@@ -58,7 +58,7 @@ LOCKSTEP_CAMERA_STALE_S = 1.0
 
 
 def fly(opts: FlyOptions) -> int:
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)  # no 80-column wrap in a log file or CI
     # 1. Validate everything before touching a socket.
     try:
         mission = load_mission(opts.path)

@@ -62,6 +62,12 @@ def test_a_busy_mavlink_port_names_it_and_a_free_instance_which_then_starts() ->
         assert line.startswith("SITL READY instance=251"), proc.stderr and proc.stderr.read()
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=30) == 0
+        # Issue 18, case 5: not on a terminal (a pipe, a log file, CI) the banner's lines
+        # are not wrapped at 80 columns, so its commands copy and paste whole.
+        assert proc.stderr is not None
+        banner = proc.stderr.read()
+        gcs = next(ln for ln in banner.splitlines() if "MAVLink GCS" in ln)
+        assert gcs.rstrip().endswith("--master=udpin:0.0.0.0:14801)"), banner
     finally:
         if proc.poll() is None:
             proc.kill()
