@@ -248,7 +248,8 @@ async def test_link_cut_raises_link_lost_in_time_and_nothing_is_sent_after(tmp_p
     # (which came at most that long before the cut).
     age_s = float(lost[0]["message"].split("HEARTBEAT for ")[1].split(" s")[0])
     limit_s = config.heartbeat_lost_s + config.watchdog_period_s
-    assert config.heartbeat_lost_s < age_s <= limit_s + 0.05, lost[0]["message"]
+    # (the message rounds to 0.01 s, so an age just over the limit can read as the limit)
+    assert config.heartbeat_lost_s <= age_s <= limit_s + 0.05, lost[0]["message"]
     assert 0.0 < t_lost - marks["cut"] <= limit_s + 0.05
     # Nothing after it: no setpoint in the log, none counted, none (nor any command) on the wire.
     assert all(r["t_s"] < t_lost for r in flight.setpoints())
