@@ -17,6 +17,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from i2s_flight.servo.metrics import SubgoalServo, from_servo_records
+
 #: What an episode's wall time may reach before it is killed and recorded as a failure.
 DEFAULT_EPISODE_TIMEOUT_S = 1200.0
 _CLI = "from i2s_flight.app.cli import main; main()"
@@ -103,12 +105,10 @@ def _servo_series(records: list[dict[str, Any]]) -> tuple[list[float], list[floa
     return pe, v, w
 
 
-def servo_figures(records: list[dict[str, Any]], eps_phi: float) -> list[dict[str, Any]]:
+def servo_figures(records: list[dict[str, Any]], eps_phi: float) -> list[SubgoalServo]:
     """Per-subgoal convergence figures (:mod:`i2s_flight.servo.metrics`) of servo records."""
-    from i2s_flight.servo.metrics import from_servo_records
-
     usable = [r for r in records if {"subgoal", "photometric_error", "v_m_s", "t_s"} <= set(r)]
-    return [s.to_json() for s in from_servo_records(usable, eps_phi)]
+    return from_servo_records(usable, eps_phi)
 
 
 def mission_eps_phi(mission_file: str | None, default: float = 650.0) -> float:
@@ -165,7 +165,7 @@ def _record_from_run(
         pe_per_step=pe,
         speed_m_s=v,
         rot_speed_rad_s=w,
-        servo=servo_figures(log, eps_phi),
+        servo=[f.to_json() for f in servo_figures(log, eps_phi)],
         eps_phi=eps_phi,
     )
 

@@ -74,15 +74,10 @@ def record_servo(rec: EpisodeRecord) -> list[SubgoalServo]:
     they were kept, from its run's flight log where that is still on disk."""
     eps_phi = rec.eps_phi if rec.eps_phi is not None else DEFAULT_EPS_PHI
     if rec.servo:
-        return [SubgoalServo(**{**d, **_nan_for_none(d)}) for d in rec.servo]
+        return [SubgoalServo.from_json(d) for d in rec.servo]
     if rec.run_dir and (Path(rec.run_dir) / "flight.jsonl").is_file():
-        log = servo_log_records(Path(rec.run_dir) / "flight.jsonl")
-        return [SubgoalServo(**{**d, **_nan_for_none(d)}) for d in servo_figures(log, eps_phi)]
+        return servo_figures(servo_log_records(Path(rec.run_dir) / "flight.jsonl"), eps_phi)
     return []
-
-
-def _nan_for_none(d: dict[str, Any]) -> dict[str, Any]:
-    return {k: math.nan for k, v in d.items() if v is None}
 
 
 def _row_json(r: MethodRow) -> dict[str, Any]:

@@ -134,7 +134,6 @@ class ImagineServo:
         deadline = rt.now() + st.timeout_s
         previous: Subgoal | None = None
         total_steps, last_index = 0, -1
-        pe_history: list[float] = []
         servo: list[SubgoalServo] = []
         with rt.consume_frames():
             for k in range(st.subgoal_budget):
@@ -175,15 +174,14 @@ class ImagineServo:
                     return SkillResult(
                         True,
                         f"arrived: subgoal {k} differs by {diff:.0f} < eps_p {st.eps_p:g}",
-                        _result_data(k, pe_history, servo),
+                        _result_data(k, servo),
                     )
                 previous = subgoal
                 inputs = ServoInputs(controller, rt, subgoal_tilt(subgoal, R_level_body_input))
-                pe, last_index, figures = await self._servo(
+                last_index, figures = await self._servo(
                     ctx, controller, subgoal, k, total_steps, deadline, last_index, inputs
                 )
                 total_steps += figures.steps
-                pe_history.append(pe)
                 servo.append(figures)
                 reached = rt.latest_frame
                 if ctx.run is not None and reached is not None:
@@ -192,7 +190,7 @@ class ImagineServo:
         return SkillResult(
             True,
             f"subgoal budget {st.subgoal_budget} spent",
-            _result_data(st.subgoal_budget, pe_history, servo),
+            _result_data(st.subgoal_budget, servo),
         )
 
     async def _servo(
@@ -203,13 +201,12 @@ class ImagineServo:
         k: int,
         step0: int,
         deadline: float,
-        after_index: int = -1,
-        inputs: ServoInputs | None = None,
-    ) -> tuple[float, int, SubgoalServo]:
-        """Servo to one subgoal: (the last error, the last frame's index, its figures)."""
+        after_index: int,
+        inputs: ServoInputs,
+    ) -> tuple[int, SubgoalServo]:
+        """Servo to one subgoal: (the last frame's index, its figures)."""
         rt, st = ctx.robot, self.step
-        inputs = inputs or ServoInputs(controller, rt, None)
-        pe, faults, n = math.inf, 0, 0
+        faults = 0
         pes: list[float] = []
         vs: list[list[float]] = []
         ts: list[float] = []
@@ -263,14 +260,14 @@ class ImagineServo:
             if done:
                 break
         rt.hold("skill_hold")
-        return pe, last_index, subgoal_servo(k, pes, vs, ts, st.eps_phi)
+        return last_index, subgoal_servo(k, pes, vs, ts, st.eps_phi)
 
 
-def _result_data(subgoals: int, pe: list[float], servo: list[SubgoalServo]) -> dict[str, Any]:
+def _result_data(subgoals: int, servo: list[SubgoalServo]) -> dict[str, Any]:
     """The step's data: subgoals, last errors and each subgoal's convergence figures."""
     return {
         "subgoals": subgoals,
-        "pe": pe,
+        "pe": [s.final_pe for s in servo],
         "servo": [s.to_json() for s in servo],
         "servo_s": sum(s.duration_s for s in servo),
     }

@@ -178,10 +178,10 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
         except Exception as e:  # plots are a convenience; never fail a flight on them
             log.warning("plots failed: %s", e)
     colour = "green" if code == EXIT_OK else "red"
-    detail = summary.get("outcome_detail") or ""
-    said = f"{summary['outcome']}: {detail}" if detail and code != EXIT_OK else summary["outcome"]
-    if said.startswith("not_crossed: not crossed"):
-        said = said.removeprefix("not_crossed: ")
+    # a failure says what happened; the judge's detail may already begin with its outcome
+    detail, said = summary.get("outcome_detail") or "", summary["outcome"]
+    if detail and code != EXIT_OK:
+        said = detail if detail.startswith(said.replace("_", " ")) else f"{said}: {detail}"
     console.print(
         f"[{colour}]mission {mission.name}: {said} (exit {code})[/{colour}]  {run.path}",
         soft_wrap=True,

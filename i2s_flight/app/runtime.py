@@ -49,7 +49,7 @@ from i2s_flight.app.flightlog import FlightLog
 from i2s_flight.autopilot.base import Autopilot, AutopilotError, Telemetry
 from i2s_flight.camera.base import Camera, CameraError, CameraTimeout
 from i2s_flight.frame_clock import FrameClock
-from i2s_flight.frames import CameraMount, euler_to_matrix, quat_to_matrix
+from i2s_flight.frames import CameraMount, euler_to_matrix, make_transform, quat_to_matrix
 from i2s_flight.safety import GovernorResult, SafetyLimits, VehicleSnapshot, govern
 from i2s_flight.servo.dof import DofSpec, body_command_from_twist
 from i2s_flight.types import BodyVelocityCommand, Frame, Twist
@@ -268,10 +268,7 @@ class FlightRuntime(FaultScope):
         t = self.autopilot.telemetry()
         if not (np.all(np.isfinite(t.q_ned_frd)) and np.all(np.isfinite(t.p_ned_m))):
             return None
-        T = np.eye(4)
-        T[:3, :3] = quat_to_matrix(t.q_ned_frd)
-        T[:3, 3] = t.p_ned_m
-        return T @ self.T_body_cam
+        return make_transform(quat_to_matrix(t.q_ned_frd), t.p_ned_m) @ self.T_body_cam
 
     def servo_velocity(self) -> np.ndarray | None:
         """The vehicle's velocity in the servo's DoF (yaw-aligned level frame, m/s, and yaw
@@ -281,9 +278,9 @@ class FlightRuntime(FaultScope):
         v, yaw = np.asarray(t.v_ned_m_s, dtype=np.float64), t.yaw_rad
         if not (np.all(np.isfinite(v)) and math.isfinite(yaw)):
             return None
-        c, s = math.cos(yaw), math.sin(yaw)
+        v_level = euler_to_matrix(0.0, 0.0, yaw).T @ v  # NED -> the yaw-aligned level frame
         rate = self._cmd.yaw_rate_rad_s if self._cmd is not None else 0.0
-        return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2], rate])
+        return np.array([*v_level, rate])
 
     def aux_frames(self) -> tuple[Frame, ...]:
         return ()

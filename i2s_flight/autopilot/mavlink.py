@@ -350,11 +350,10 @@ class MavlinkAutopilot:
         self._request_home()
 
     def _open(self, device: str, baud: int, deadline: float = math.inf) -> Any:
-        kw: dict[str, Any] = {}
-        if self.url.scheme == "tcpout":
-            # One connect attempt per call (pymavlink's own retries print "Connection refused
-            # sleeping" to stdout each time); retried here until the deadline, said once.
-            kw["retries"] = 1
+        # TCP: one connect attempt per call (pymavlink's own retries print "Connection
+        # refused sleeping" to stdout each time); retried here until the deadline, said once.
+        retry = self.url.scheme == "tcpout"
+        kw: dict[str, Any] = {"retries": 1} if retry else {}
         said = False
         while True:
             try:
@@ -367,7 +366,7 @@ class MavlinkAutopilot:
                 )
                 break
             except ConnectionRefusedError as e:
-                if "retries" not in kw or time.monotonic() + 0.5 >= deadline:
+                if not retry or time.monotonic() + 0.5 >= deadline:
                     raise
                 if not said:
                     log.info("autopilot: %s refused (%s); retrying until the timeout", self.url, e)

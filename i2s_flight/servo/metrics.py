@@ -60,10 +60,21 @@ class SubgoalServo:
     mean_speed_m_s: float
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-            for k, v in asdict(self).items()
-        }
+        return _finite_json(self)
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> SubgoalServo:
+        """Back from :meth:`to_json` (None is NaN again)."""
+        fields: dict[str, Any] = {k: (math.nan if v is None else v) for k, v in d.items()}
+        return cls(**fields)
+
+
+def _finite_json(obj: Any) -> dict[str, Any]:
+    """A dataclass's fields as JSON, non-finite floats as None."""
+    return {
+        k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+        for k, v in asdict(obj).items()
+    }
 
 
 def subgoal_servo(
@@ -129,10 +140,7 @@ class ServoSummary:
     mean_servo_s: float  # per flight: the time spent servoing, all subgoals together
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-            for k, v in asdict(self).items()
-        }
+        return _finite_json(self)
 
 
 def summarise(flights: Sequence[Sequence[SubgoalServo]]) -> ServoSummary:

@@ -38,12 +38,9 @@ Departures from the upstream code, on purpose (method.md lists the quirks):
 - upstream's default depth formula is ``depth="rtvs"``: it squeezes depth into (0, 0.3] and
   saturates on sub-pixel flows; in the door world it failed 5 of 8 multirotor runs, "dfvs" 1;
 - a seeded numpy Generator for initialisation, noise and dropout: same seed, same output;
-- on a multirotor (docs/method.md "A quadrotor is a 4-DoF camera carrier", issue 15): the
-  target flow is de-rotated by the tilt between the current camera and the goal
-  (``R_cur_goal``), the depth flow by the attitude change (``R_prev_cur``), and the error is
-  judged on the image re-projected to the goal's tilt (``level_error``); depth can be metric
-  from the camera motion (``depth="motion"``), and the horizon can model the vehicle's
-  velocity lag (``vehicle_tau_s``). docs/results.md has what each changed in flight.
+- on a multirotor (docs/servo.md): the tilt is taken out of the target flow (``R_cur_goal``),
+  the depth flow (``R_prev_cur``) and the error (``level_error``); metric depth from the
+  camera motion (``depth="motion"``); the vehicle's velocity lag in the horizon.
 """
 
 from __future__ import annotations
@@ -308,6 +305,13 @@ class RTVS:
         if R_prev_cur is None:
             z = depth_at_grid(self.depth, grid, cur, obs.previous, self.pipeline.depth_flow)
             return self._rescale_depth(np.asarray(z, dtype=np.float64))
+        depth = self.depth
+        if isinstance(depth, MotionDepth) and obs.previous is not None:
+            if c_prev_in_cur_m is not None:  # else no camera motion known: the last estimate
+                K = cur.intrinsics
+                fn = self._depth_flow_at(obs, grid, R_prev_cur) / np.array([K.fx, K.fy])
+                depth.update(grid.x, grid.y, fn, c_prev_in_cur_m)
+            return self._rescale_depth(np.asarray(depth(grid.n), dtype=np.float64))
         depth_true = None
         if cur.depth_m is not None:
             dm = np.asarray(cur.depth_m)
@@ -317,16 +321,9 @@ class RTVS:
                 )
             depth_true = grid.sample(dm).astype(np.float64)
         m = None
-        depth = self.depth
-        if isinstance(depth, MotionDepth) and obs.previous is not None:
-            if c_prev_in_cur_m is not None:  # else no camera motion known: the last estimate
-                K = cur.intrinsics
-                fn = self._depth_flow_at(obs, grid, R_prev_cur) / np.array([K.fx, K.fy])
-                depth.update(grid.x, grid.y, fn, c_prev_in_cur_m)
-            return self._rescale_depth(np.asarray(depth(grid.n), dtype=np.float64))
         if depth.needs_flow and obs.previous is not None:
             m = np.linalg.norm(self._depth_flow_at(obs, grid, R_prev_cur), axis=1)
-        z = np.asarray(self.depth(grid.n, m, depth_true), dtype=np.float64)
+        z = np.asarray(depth(grid.n, m, depth_true), dtype=np.float64)
         return self._rescale_depth(z)
 
     def _depth_flow_at(
