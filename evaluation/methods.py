@@ -3,7 +3,8 @@
 ``oracle`` (privileged expert-path views + RTVS), ``rtvs-final`` (the true final image +
 RTVS, the paper's RTVS baseline), ``cam-axis`` (the final image + the Cam-Axis
 controller), ``ip2p:DIR`` (a trained InstructPix2Pix model folder + RTVS), ``warp:DIR``
-(a trained warp editor, e.g. the shipped ``models/door_cross``, + RTVS),
+(a trained warp editor, e.g. the shipped ``models/door_cross``, + RTVS), ``reach-warp:DIR``
+(the arm's warp editor, e.g. the shipped ``models/reach``, + RTVS),
 ``pose-diffusion:DIR`` (a trained action-diffusion policy). New kinds register in
 :data:`METHOD_KINDS`.
 """
@@ -65,6 +66,11 @@ def _warp(spec: str, arg: str) -> Method:
     return Method(spec, _key("warp", path), "warp", {"model_dir": str(path)}, "rtvs")
 
 
+def _reach_warp(spec: str, arg: str) -> Method:
+    path = _model_dir("reach-warp", arg)
+    return Method(spec, _key("reach-warp", path), "reach_warp", {"model_dir": str(path)}, "rtvs")
+
+
 def _pose_diffusion(spec: str, arg: str) -> Method:
     path = _model_dir("pose-diffusion", arg)
     return Method(
@@ -82,6 +88,7 @@ METHOD_KINDS: dict[str, Callable[[str, str], Method]] = {
     "cam-axis": _fixed("final-image", "cam-axis"),
     "ip2p": _ip2p,
     "warp": _warp,
+    "reach-warp": _reach_warp,
     "pose-diffusion": _pose_diffusion,
 }
 

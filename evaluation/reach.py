@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -118,7 +119,20 @@ def reach_method_mission(base: dict[str, Any], m: Method, size: int | None) -> d
             )
         if n_aux == 1:
             data.setdefault("camera", {})["overhead"] = True
+    if m.foresight == "reach_warp" and isinstance(model_dir, str):
+        views = _warp_views(model_dir)
+        if views is not None:
+            data.setdefault("camera", {})["overhead"] = views > 1
     return data
+
+
+def _warp_views(model_dir: str) -> int | None:
+    """How many views a reach_warp model reads (None: unreadable; the mission says why)."""
+    try:
+        config = json.loads((Path(model_dir) / "config.json").read_text(encoding="utf-8"))
+        return int(config.get("views", 1))
+    except (OSError, ValueError, TypeError):
+        return None
 
 
 def build_missions(cfg: ReachEvalConfig) -> dict[tuple[str, str], dict[str, Any]]:

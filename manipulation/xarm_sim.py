@@ -137,6 +137,7 @@ class XArmSim:
                 "seed": seed,
                 "prompt": reach.prompt,
                 "target": layout.target,
+                "view_point_m": [float(v) for v in layout.view_point_m],
                 "T_base_cam_goal": T_to_list(self._goal),
                 "T_base_cam_start": T_to_list(self._start),
                 "T_tool_cam": T_to_list(self.T_tool_cam),

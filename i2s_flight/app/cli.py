@@ -296,6 +296,35 @@ def dataset_door_poses(
     typer.echo(f"{out}: {n} samples")
 
 
+@dataset_app.command("reach-poses")
+def dataset_reach_poses(
+    out: Annotated[Path, typer.Option(help="Dataset folder (new, or one to resume).")],
+    seeds: Annotated[int, typer.Option(help="World seeds (each with every reach task).")] = 600,
+    seed: Annotated[
+        int, typer.Option(help="The first world seed (>= 1000000: a held-out set).")
+    ] = 0,
+    samples: Annotated[int, typer.Option(help="Poses per scene (seed x task).")] = 16,
+    size: Annotated[int, typer.Option(help="Image width = height, px.")] = 64,
+    jobs: Annotated[int, typer.Option(help="Worker processes.")] = 1,
+) -> None:
+    """Wrist views at poses around the reach tasks' expert paths with the reach_warp
+    editor's targets (docs/foresight.md); rerun to resume."""
+    from manipulation.dataset_reach_poses import ReachPosesConfig, generate_reach_poses
+
+    try:
+        config = ReachPosesConfig(seeds=seeds, seed_start=seed, samples=samples, size=size)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    if jobs < 1:
+        raise typer.BadParameter(f"--jobs: need >= 1, got {jobs}")
+    try:
+        n = generate_reach_poses(out, config, jobs=jobs, progress=typer.echo)
+    except ValueError as e:
+        typer.echo(str(e), err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"{out}: {n} samples")
+
+
 @dataset_app.command("reach")
 def dataset_reach(
     out: Annotated[Path, typer.Option(help="Dataset folder (new, or one to resume).")],
@@ -475,13 +504,19 @@ def train_foresight(
     kind: Annotated[
         str,
         typer.Option(
-            help="ip2p (InstructPix2Pix, an image-pair dataset) or warp (the warp editor, a "
-            "door-poses dataset; docs/foresight.md)."
+            help="ip2p (InstructPix2Pix, an image-pair dataset), warp (the door's warp "
+            "editor, a door-poses dataset) or reach-warp (the arm's, a reach-poses dataset; "
+            "docs/foresight.md)."
         ),
     ] = "ip2p",
+    views: Annotated[
+        int, typer.Option(help="reach-warp: 2 (wrist and overhead, multi-view) or 1 (wrist).")
+    ] = 2,
     val: Annotated[
         Path | None,
-        typer.Option(help="warp: a held-out door-poses folder to measure the subgoals on."),
+        typer.Option(
+            help="warp, reach-warp: a held-out door-poses / reach-poses folder to measure on."
+        ),
     ] = None,
     threads: Annotated[int, typer.Option(help="warp: torch CPU threads.")] = 2,
     steps: Annotated[
@@ -541,11 +576,11 @@ def train_foresight(
 ) -> None:
     """Train a foresight model (docs/foresight.md): InstructPix2Pix (--kind ip2p) or the
     warp editor (--kind warp); the final model is OUT/model."""
-    if kind == "warp":
-        _train_warp(data, out, val, steps, lr, batch_size, threads, seed, max_minutes)
+    if kind in ("warp", "reach-warp"):
+        _train_warp(kind, data, out, val, steps, lr, batch_size, threads, seed, max_minutes, views)
         return
     if kind != "ip2p":
-        raise typer.BadParameter(f"--kind: expected ip2p or warp, got {kind!r}")
+        raise typer.BadParameter(f"--kind: expected ip2p, warp or reach-warp, got {kind!r}")
     steps = 30_000 if steps is None else steps
     lr = 5e-5 if lr is None else lr
     batch_size = 4 if batch_size is None else batch_size
@@ -582,6 +617,7 @@ def train_foresight(
 
 
 def _train_warp(
+    kind: str,
     data: Path,
     out: Path,
     val: Path | None,
@@ -591,20 +627,32 @@ def _train_warp(
     threads: int,
     seed: int,
     max_minutes: float | None,
+    views: int,
 ) -> None:
     from i2s_flight.foresight.warp_train import WarpTrainConfig, train_warp
 
     defaults = WarpTrainConfig()
-    cfg = WarpTrainConfig(
-        steps=steps or defaults.steps,
-        lr=lr or defaults.lr,
-        batch_size=batch_size or defaults.batch_size,
-        threads=threads,
-        seed=seed,
-        max_minutes=max_minutes,
-    )
+    common: dict[str, Any] = {
+        "steps": steps or defaults.steps,
+        "lr": lr or defaults.lr,
+        "batch_size": batch_size or defaults.batch_size,
+        "threads": threads,
+        "seed": seed,
+        "max_minutes": max_minutes,
+    }
     try:
-        report = train_warp(data, out, cfg, val=val, progress=typer.echo)
+        if kind == "warp":
+            report = train_warp(data, out, WarpTrainConfig(**common), val=val, progress=typer.echo)
+        else:
+            from i2s_flight.foresight.reach_warp_train import (
+                ReachWarpTrainConfig,
+                train_reach_warp,
+            )
+
+            if views not in (1, 2):
+                raise typer.BadParameter(f"--views: 1 or 2, got {views}")
+            cfg = ReachWarpTrainConfig(**common, views=views)
+            report = train_reach_warp(data, out, cfg, val=val, progress=typer.echo)
     except ValueError as e:
         typer.echo(f"train-foresight: {e}", err=True)
         raise typer.Exit(2) from None

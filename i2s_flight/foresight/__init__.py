@@ -15,6 +15,7 @@ from typing import Any
 from i2s_flight.foresight import (
     final_image,  # noqa: F401  (registers final-image)
     ip2p,  # noqa: F401  (registers "ip2p"; imports no torch)
+    reach_warp,  # noqa: F401  (registers "reach_warp", the shipped reach editor; no torch)
     warp,  # noqa: F401  (registers "warp", the shipped door editor; imports no torch)
 )
 from i2s_flight.foresight.base import (

@@ -64,6 +64,8 @@ class WarpForesight:
     """The warp editor from ``model_dir`` (module docstring)."""
 
     name = "warp"
+    model_kind = MODEL_KIND
+    train_kind = "warp"  # train-foresight --kind
     privileged = False
 
     def __init__(
@@ -76,22 +78,7 @@ class WarpForesight:
         step_scale: float = 1.0,
         torch_threads: int | None = 1,
     ) -> None:
-        self.model_dir = resolve_model_dir(model_dir)
-        cfg_path = self.model_dir / "config.json"
-        try:
-            config = json.loads(cfg_path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ForesightError(
-                f"warp: {str(self.model_dir)!r} has no config.json (looked in the working "
-                f"directory and under {SOURCE_ROOT}); train one with "
-                "`i2s-flight train-foresight --kind warp`"
-            ) from None
-        except (OSError, ValueError) as e:
-            raise ForesightError(f"warp: cannot read {cfg_path}: {e}") from None
-        if config.get("kind") != MODEL_KIND:
-            raise ForesightError(
-                f"warp: {cfg_path} is not a warp model (kind {config.get('kind')!r})"
-            )
+        config = self._open_model(model_dir)
         for name, v in (("arrive_m", arrive_m), ("arrive_deg", arrive_deg)):
             if not (math.isfinite(v) and v >= 0):
                 raise ForesightError(f"warp: {name} must be >= 0, got {v!r}")
@@ -101,12 +88,38 @@ class WarpForesight:
         if not (math.isfinite(step_scale) and 0.0 < step_scale <= 1.0):
             raise ForesightError(f"warp: step_scale must be in (0, 1], got {step_scale!r}")
         self.step_scale = float(step_scale)
+        self.arrive_m, self.arrive_rad = float(arrive_m), math.radians(arrive_deg)
+        self._start_worker(config, torch_threads)
+
+    def _open_model(self, model_dir: str | Path) -> dict[str, Any]:
+        """The model folder's config (ForesightError saying what is wrong)."""
+        self.model_dir = resolve_model_dir(model_dir)
+        cfg_path = self.model_dir / "config.json"
+        try:
+            config: dict[str, Any] = json.loads(cfg_path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ForesightError(
+                f"{self.name}: {str(self.model_dir)!r} has no config.json (looked in the "
+                f"working directory and under {SOURCE_ROOT}); train one with "
+                f"`i2s-flight train-foresight --kind {self.train_kind}`"
+            ) from None
+        except (OSError, ValueError) as e:
+            raise ForesightError(f"{self.name}: cannot read {cfg_path}: {e}") from None
+        if config.get("kind") != self.model_kind:
+            raise ForesightError(
+                f"{self.name}: {cfg_path} is not a {self.name} model (kind "
+                f"{config.get('kind')!r}, expected {self.model_kind!r})"
+            )
+        return config
+
+    def _start_worker(self, config: dict[str, Any], torch_threads: int | None) -> None:
         self.prompts = tuple(config.get("prompts", ()))
         self.size = int(config["size"])
-        self.arrive_m, self.arrive_rad = float(arrive_m), math.radians(arrive_deg)
         self.torch_threads = torch_threads
         self._model: Any = None
-        self._executor: ThreadPoolExecutor | None = ThreadPoolExecutor(1, thread_name_prefix="warp")
+        self._executor: ThreadPoolExecutor | None = ThreadPoolExecutor(
+            1, thread_name_prefix=self.name
+        )
         self.calls = 0
 
     def reset(self) -> None:
@@ -118,14 +131,14 @@ class WarpForesight:
     async def imagine(self, observation: Observation, prompt: str) -> Subgoal:
         if prompt not in self.prompts:
             raise ForesightError(
-                f"warp: model {str(self.model_dir)!r} was trained for {list(self.prompts)}, "
-                f"not {prompt!r}"
+                f"{self.name}: model {str(self.model_dir)!r} was trained for "
+                f"{list(self.prompts)}, not {prompt!r}"
             )
         frame = observation.frame
         if frame.intrinsics is None:
-            raise ForesightError("warp: the frame has no intrinsics (needed to warp it)")
+            raise ForesightError(f"{self.name}: the frame has no intrinsics (needed to warp it)")
         t0 = time.perf_counter()
-        rgb, info = await self._run(self._edit, frame.rgb, frame.intrinsics.K, prompt)
+        rgb, info = await self._run(self._edit, observation, prompt)
         self.calls += 1
         info["latency_s"] = time.perf_counter() - t0
         info["model"] = str(self.model_dir)
@@ -142,7 +155,7 @@ class WarpForesight:
 
     async def _run(self, fn: Any, *args: Any) -> Any:
         if self._executor is None:
-            raise ForesightError(f"warp: backend for {str(self.model_dir)!r} is closed")
+            raise ForesightError(f"{self.name}: backend for {str(self.model_dir)!r} is closed")
         return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
 
     def _ensure_loaded(self) -> Any:
@@ -156,20 +169,26 @@ class WarpForesight:
             try:
                 self._model = load_warp_model(self.model_dir)
             except ValueError as e:
-                raise ForesightError(f"warp: {e}") from e
+                raise ForesightError(f"{self.name}: {e}") from e
         return self._model
 
-    def _edit(
-        self, rgb: np.ndarray, K: np.ndarray, prompt: str
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    def _predict(self, images: list[np.ndarray], prompt: str) -> np.ndarray:
+        """The model's numbers for the views (main first), each resized to its input."""
         import torch
 
         model = self._ensure_loaded()
-        small = cv2.resize(rgb, (self.size, self.size), interpolation=cv2.INTER_AREA)
-        x = torch.from_numpy(np.ascontiguousarray(small)).permute(2, 0, 1)[None].float() / 255.0
+        small = [
+            cv2.resize(im, (self.size, self.size), interpolation=cv2.INTER_AREA) for im in images
+        ]
+        x = torch.from_numpy(np.ascontiguousarray(np.concatenate(small, axis=2)))
+        x = x.permute(2, 0, 1)[None].float() / 255.0
         with torch.no_grad():
             y = model(x, torch.tensor([model.prompt_index(prompt)]))
-        params = WarpParams.from_array(model.denormalise(y)[0])
+        return np.asarray(model.denormalise(y)[0])
+
+    def _edit(self, observation: Observation, prompt: str) -> tuple[np.ndarray, dict[str, Any]]:
+        rgb, K = observation.frame.rgb, observation.frame.intrinsics.K
+        params = WarpParams.from_array(self._predict([rgb], prompt))
         arrived = params.motion_m < self.arrive_m and abs(params.dyaw_rad) < self.arrive_rad
         if self.arrive_wall_m is not None and params.wall_distance_m <= self.arrive_wall_m:
             arrived = True  # the wall is as near as the expert's last view: in front of the door

@@ -27,6 +27,11 @@ from i2s_flight.foresight.warp_geometry import PARAM_NAMES
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 MODEL_KIND = "i2s-warp"
+#: The arm's editor (:mod:`~i2s_flight.foresight.reach_warp`): the same network with the
+#: seven numbers of :mod:`~i2s_flight.foresight.reach_geometry` out and, multi-view, the
+#: overhead view's channels beside the wrist view's.
+REACH_MODEL_KIND = "i2s-reach-warp"
+KINDS = (MODEL_KIND, REACH_MODEL_KIND)
 
 
 @dataclass
@@ -39,21 +44,21 @@ class WarpNetConfig:
     target_std: tuple[float, ...] = (1.0,) * 6
     spacing_m: float = 0.6  # the step its targets were made with (documentation)
     trained: dict[str, Any] = field(default_factory=dict)
+    kind: str = MODEL_KIND
+    params: tuple[str, ...] = PARAM_NAMES  # the output numbers, in order
+    views: int = 1  # RGB images stacked along the channels (main view first)
 
     def to_json(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["kind"] = MODEL_KIND
-        d["params"] = list(PARAM_NAMES)
-        return d
+        return asdict(self)
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> WarpNetConfig:
-        if d.get("kind") != MODEL_KIND:
+        if d.get("kind") not in KINDS:
             raise ValueError(
-                f"not a warp model config (kind {d.get('kind')!r}, expected {MODEL_KIND!r})"
+                f"not a warp model config (kind {d.get('kind')!r}, expected one of {list(KINDS)})"
             )
         fields = {k: d[k] for k in cls.__dataclass_fields__ if k in d}
-        for k in ("channels", "prompts", "target_mean", "target_std"):
+        for k in ("channels", "prompts", "target_mean", "target_std", "params"):
             if k in fields:
                 fields[k] = tuple(fields[k])
         return cls(**fields)
@@ -80,7 +85,7 @@ class WarpNet(nn.Module):
     def __init__(self, config: WarpNetConfig) -> None:
         super().__init__()
         self.config = config
-        chans = [5, *config.channels]  # RGB + x, y coordinates
+        chans = [3 * config.views + 2, *config.channels]  # RGB per view + x, y coordinates
         self.stages = nn.Sequential(
             *[_block(a, b, i > 0) for i, (a, b) in enumerate(zip(chans, chans[1:], strict=False))]
         )
@@ -93,7 +98,7 @@ class WarpNet(nn.Module):
             nn.SiLU(),
             nn.Linear(config.hidden, config.hidden),
             nn.SiLU(),
-            nn.Linear(config.hidden, 6),
+            nn.Linear(config.hidden, len(config.params)),
         )
         ys, xs = torch.meshgrid(
             torch.linspace(-1, 1, config.size), torch.linspace(-1, 1, config.size), indexing="ij"
@@ -101,7 +106,7 @@ class WarpNet(nn.Module):
         self.register_buffer("coords", torch.stack([xs, ys])[None], persistent=False)
 
     def forward(self, rgb: torch.Tensor, prompt_index: torch.Tensor) -> torch.Tensor:
-        """``rgb``: N x 3 x S x S in [0, 1]; returns N x 6 standardised numbers."""
+        """``rgb``: N x 3V x S x S in [0, 1]; returns N x P standardised numbers."""
         coords: torch.Tensor = self.coords  # type: ignore[assignment]
         x = torch.cat([rgb * 2.0 - 1.0, coords.expand(rgb.shape[0], -1, -1, -1)], dim=1)
         h = self.fc(self.stages(x).flatten(1))
