@@ -97,6 +97,9 @@ def _aux_views(model_dir: str) -> int | None:
         return None
 
 
+STEP_OPTIONS = ("step_m", "step_rad")
+
+
 def reach_method_mission(base: dict[str, Any], m: Method, size: int | None) -> dict[str, Any]:
     """The reach mission ``base`` flown with ``m``: its oracle keeps the mission's step
     sizes; a multi-view ip2p model (wrist + overhead) gets the overhead camera."""
@@ -109,6 +112,12 @@ def reach_method_mission(base: dict[str, Any], m: Method, size: int | None) -> d
             "(oracle, rtvs-final, cam-axis, ip2p:DIR)"
         )
     data = method_mission(base, m, size, keep_base_options=True)
+    old = base.get("foresight") or {}
+    if m.foresight == "oracle" and old.get("backend") != "oracle":
+        # The mission's step along the straight way (the learned editor's step_m and
+        # step_rad) is the oracle's waypoint spacing too: both walk the same path.
+        steps = {k: v for k, v in (old.get("options") or {}).items() if k in STEP_OPTIONS}
+        data["foresight"]["options"] = {**steps, **data["foresight"]["options"]}
     model_dir = m.foresight_options.get("model_dir")
     if m.foresight == "ip2p" and isinstance(model_dir, str):
         n_aux = _aux_views(model_dir)

@@ -80,6 +80,7 @@ class ArmAgent:
         lockstep_timeout_s: float = 1.0,
         query_timeout_s: float = 5.0,
         status_every_s: float = 5.0,
+        privileged: bool = True,
     ) -> None:
         keys.arm_state(robot)  # validates the name
         if clock not in CLOCKS:
@@ -108,6 +109,10 @@ class ArmAgent:
         self.overhead_every = overhead_every
         self.query_timeout_s = query_timeout_s
         self.status_every_s = status_every_s
+        # False: a simulator serves no render at other poses and its frames carry no true
+        # pose, as a real arm's (the world and reset queries stay: the core picks the
+        # episode with them and logs the judge's goal; no foresight reads them).
+        self.privileged = privileged
         self.gate = LockstepGate(lockstep_timeout_s)
         self.tasks = LoopTasks()
         self.latest = LatestTwist()
@@ -154,7 +159,7 @@ class ArmAgent:
             inbox[keys.lockstep_ack(r)] = self._on_ack
         self._parts.append(inbox_subscriber(s, keys.robot_all(r), inbox))
         if self.sim is not None:
-            self._parts += declare_sim_queryables(self, self.sim)
+            self._parts += declare_sim_queryables(self, self.sim, render=self.privileged)
         return self
 
     def _on_gripper(self, sample: Any) -> None:
@@ -257,7 +262,10 @@ class ArmAgent:
             except ArmError as e:
                 self._arm_failed(f"render {name}", e)
                 continue
-            self._frames[name].publish(dataclasses.replace(frame, index=n, stamp_s=self.t_s))
+            frame = dataclasses.replace(frame, index=n, stamp_s=self.t_s)
+            if not self.privileged:
+                frame = dataclasses.replace(frame, pose_true=None)
+            self._frames[name].publish(frame)
 
     def _state_json(self, st: ArmState) -> dict[str, Any]:
         got = self.latest.get()

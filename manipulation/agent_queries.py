@@ -48,11 +48,12 @@ class SimulatedArm(Arm, Protocol):
     def judge(self) -> dict[str, Any]: ...
 
 
-def declare_sim_queryables(agent: ArmAgent, sim: SimulatedArm) -> list[Any]:
+def declare_sim_queryables(agent: ArmAgent, sim: SimulatedArm, render: bool = True) -> list[Any]:
+    """The queryables above; ``render=False`` leaves out the renders at other poses."""
     session, robot, tasks = agent.session, agent.robot, agent.tasks
     timeout_s = agent.query_timeout_s
 
-    def render(payload: bytes) -> bytes:
+    def render_at(payload: bytes) -> bytes:
         pose = decode_pose(payload)
         if (pose.parent, pose.child) != (RENDER_PARENT, RENDER_CHILD):
             raise PayloadError(
@@ -79,10 +80,17 @@ def declare_sim_queryables(agent: ArmAgent, sim: SimulatedArm) -> list[Any]:
         return encode_json(tasks.call(do_reset, timeout_s))
 
     rejects = agent.rejects
+    parts = []
+    if render:
+        parts.append(
+            session.declare_queryable(
+                keys.render(robot, "wrist"),
+                serve_query("render", render_at, rejects),
+                complete=True,
+            )
+        )
     return [
-        session.declare_queryable(
-            keys.render(robot, "wrist"), serve_query("render", render, rejects), complete=True
-        ),
+        *parts,
         session.declare_queryable(
             keys.world_info(robot), serve_query("world", world, rejects), complete=True
         ),

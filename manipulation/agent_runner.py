@@ -59,6 +59,7 @@ class AgentOptions:
     parent_pid: int | None = None
     security: SecuritySpec = field(default_factory=SecuritySpec)
     insecure: bool = False  # allow a plaintext listen endpoint off loopback
+    privileged: bool = True  # a simulator serves renders and the true pose (sim only)
 
     def zenoh(self) -> ZenohSettings:
         """The session settings (ValueError for a listen endpoint the security refuses)."""
@@ -100,6 +101,7 @@ def options_from_cli(
     parent_pid: int | None,
     security: str | None = None,
     insecure: bool = False,
+    privileged: bool = True,
 ) -> AgentOptions:
     """The CLI's flags as :class:`AgentOptions`; ValueError naming the flag if one is bad."""
     try:
@@ -137,6 +139,7 @@ def options_from_cli(
         parent_pid=parent_pid,
         security=spec,
         insecure=insecure,
+        privileged=privileged,
     )
     if sim:
         return _checked(
@@ -195,6 +198,7 @@ def run_agent(opts: AgentOptions) -> int:
             limits=opts.limits,
             cameras=opts.cameras,
             overhead_every=opts.overhead_every,
+            privileged=opts.privileged,
         )
         agent.open()
     except Exception as e:  # a bad option, an endpoint already taken

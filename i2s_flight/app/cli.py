@@ -303,7 +303,7 @@ def dataset_reach_poses(
     seed: Annotated[
         int, typer.Option(help="The first world seed (>= 1000000: a held-out set).")
     ] = 0,
-    samples: Annotated[int, typer.Option(help="Poses per scene (seed x task).")] = 16,
+    samples: Annotated[int, typer.Option(help="Poses per scene (seed x task).")] = 24,
     size: Annotated[int, typer.Option(help="Image width = height, px.")] = 64,
     jobs: Annotated[int, typer.Option(help="Worker processes.")] = 1,
 ) -> None:
@@ -777,6 +777,14 @@ def agent_xarm(
         bool,
         typer.Option("--insecure", help="Allow a plaintext --listen endpoint off loopback."),
     ] = False,
+    no_privileged: Annotated[
+        bool,
+        typer.Option(
+            "--no-privileged",
+            help="Simulator: no renders at other poses and frames without the true pose, "
+            "as a real arm (a learned foresight flies so).",
+        ),
+    ] = False,
 ) -> None:
     """Run an xArm agent: cameras, state and judge out; twists, gripper and acks in."""
     from manipulation.agent_runner import options_from_cli, run_agent
@@ -790,6 +798,7 @@ def agent_xarm(
             wrist_camera=wrist_camera, overhead_camera=overhead_camera,
             camera_vfov=camera_vfov, tool_cam=tool_cam, gripper=gripper, parent_pid=parent_pid,
             security=None if security is None else str(security), insecure=insecure,
+            privileged=not no_privileged,
         )  # fmt: skip
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None

@@ -39,9 +39,12 @@ class AgentOptions:
     rate_hz: float = 30.0
     overhead: bool = False  # render the overhead camera (every tick) for the core
     security: str | None = None  # the agent's security YAML (--security)
+    privileged: bool = True  # False: agent --no-privileged (no renders, no true pose)
 
 
-def agent_options(mission: ArmMission, task: str, seed: int = 0) -> AgentOptions:
+def agent_options(
+    mission: ArmMission, task: str, seed: int = 0, privileged: bool = True
+) -> AgentOptions:
     """The embedded agent an arm mission asks for (its robot and camera sections)."""
     return AgentOptions(
         robot=mission.robot.name,
@@ -52,6 +55,7 @@ def agent_options(mission: ArmMission, task: str, seed: int = 0) -> AgentOptions
         rate_hz=mission.robot.rate_hz,
         overhead=mission.camera.overhead,
         security=mission.robot.agent_security,
+        privileged=privileged,
     )
 
 
@@ -100,6 +104,7 @@ class EmbeddedAgent(EmbeddedProcess):
             "--parent-pid",
             str(os.getpid()),
             *(["--security", o.security] if o.security else []),
+            *([] if o.privileged else ["--no-privileged"]),
         ]
 
     def __enter__(self) -> EmbeddedAgent:

@@ -126,6 +126,17 @@ def check_servo_names(mission: AnyMission, opts: FlyOptions) -> None:
     foresight_timeout_s(mission)
 
 
+def needs_privileged(mission: AnyMission, opts: FlyOptions) -> bool:
+    """Whether the embedded simulator (SITL or arm agent) must serve its privileged outputs
+    (true poses, renders, the world): only for the privileged foresights, the oracle and
+    ``final-image`` without an image. A learned foresight flies on what a real vehicle or
+    arm gives."""
+    fs = mission.foresight
+    name = opts.foresight or (fs.backend if fs else None)
+    options = dict(fs.options) if fs and not opts.foresight else {}
+    return name == "oracle" or (name == "final-image" and "image" not in options)
+
+
 def foresight_timeout_s(mission: AnyMission) -> float:
     """``foresight.options.timeout_s``: the longest one subgoal may take to imagine; longer
     and the skill aborts (hold, land). Default 30 s."""

@@ -40,6 +40,7 @@ from i2s_flight.app.flier import (
     check_servo_names,
     foresight_timeout_s,
     invalid,
+    needs_privileged,
 )
 from mission_skills.schema import (
     GOAL_WORLDS,
@@ -187,16 +188,6 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
         soft_wrap=True,
     )
     return code
-
-
-def needs_privileged(mission: Mission, opts: FlyOptions) -> bool:
-    """Whether the embedded SITL must serve its privileged outputs (true poses, renders,
-    the world): only for the privileged foresights, the oracle and ``final-image``
-    without an image. A learned foresight flies on what a real vehicle gives."""
-    fs = mission.foresight
-    name = opts.foresight or (fs.backend if fs else None)
-    options = dict(fs.options) if fs and not opts.foresight else {}
-    return name == "oracle" or (name == "final-image" and "image" not in options)
 
 
 def check_connection(connection: str, source: str) -> None:

@@ -38,6 +38,7 @@ from i2s_flight.app.flier import (
     check_servo_names,
     foresight_timeout_s,
     invalid,
+    needs_privileged,
 )
 from mission_skills.schema_arm import SIM_CONNECTION, ArmMission, agent_connection_problem
 
@@ -73,9 +74,11 @@ def fly_arm(mission: ArmMission, opts: FlyOptions, console: Console) -> int:
             from i2s_flight.app.embedded_agent import EmbeddedAgent, agent_options
 
             assert task is not None
-            agent = EmbeddedAgent(agent_options(mission, task, opts.seed))
+            privileged = needs_privileged(mission, opts)
+            agent = EmbeddedAgent(agent_options(mission, task, opts.seed, privileged))
             console.print(
-                f"starting the simulated arm agent ({task}, seed {opts.seed}, {mission.robot.clock})"
+                f"starting the simulated arm agent ({task}, seed {opts.seed}, {mission.robot.clock}"
+                f"{'' if privileged else '; cameras only, no renders or true poses'})"
             )
             agent.start()
             connection = agent.zenoh_endpoint
@@ -96,6 +99,8 @@ def fly_arm(mission: ArmMission, opts: FlyOptions, console: Console) -> int:
         "run_dir": str(run.path),
         "foresight": opts.foresight or (mission.foresight.backend if mission.foresight else None),
         "controller": opts.controller,
+        # Whether the embedded agent served its privileged outputs (renders, true poses).
+        "sim_privileged": agent.options.privileged if agent is not None else None,
         **result,
     }
     # 5. The outcome: the judge after the servo step (simulator), or the steps' result.

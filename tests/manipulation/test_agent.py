@@ -2,7 +2,8 @@
 a core-side client in the test process over loopback Zenoh: frames, motion, queryables,
 malformed payloads, the safety limits, and the stop when the link is lost.
 
-Ports: 18000 (lockstep agent), 18001 (realtime agent), 18002 (parent-pid agent).
+Ports: 18000 (lockstep agent), 18001 (realtime agent), 18002 (parent-pid agent),
+18003 (unprivileged agent).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from i2s_flight.link import keys
 from i2s_flight.link.codec import encode_json, encode_pose, encode_twist
 from i2s_flight.types import Intrinsics, Pose
 from manipulation.poses import T_from_list, matrix_to_rotvec
-from sitl.camera import T_from_pose
+from sitl.camera import T_from_pose, pose_from_T
 from tests.manipulation._agent import AgentProcess, ArmClient, endpoint
 
 DT = 1.0 / 30.0
@@ -159,6 +160,30 @@ def test_a_twist_moves_the_wrist_camera_as_commanded(lockstep_agent):
         )
     finally:
         c.close()
+
+
+def test_an_unprivileged_agent_renders_nothing_else_and_hides_the_true_pose():
+    """``--no-privileged`` (what a learned foresight flies with): frames as a real arm's,
+    without the true pose; no render at other poses; the episode queries stay."""
+    agent = AgentProcess(["--sim", "--listen", endpoint(18003), "--no-privileged"])
+    agent.wait_ready()
+    c = ArmClient(18003)
+    try:
+        c.wait_for("3 frames per camera", lambda: min(c.counts.values()) >= 3)
+        for cam in ("wrist", "overhead"):
+            f = c.latest(cam)
+            assert f.pose_true is None and f.rgb.std() > 5.0
+        assert c.latest("wrist").depth_m is not None  # the wrist RGB-D camera's depth
+        goal = T_from_list(c.world()["T_base_cam_goal"])
+        with pytest.raises(TimeoutError):
+            c.query(
+                keys.render("xarm", "wrist"),
+                encode_pose(pose_from_T(goal, "base", "cam_wrist")),
+                timeout_s=2.0,
+            )
+    finally:
+        c.close()
+        assert agent.stop() == 0, agent.output()
 
 
 def test_world_render_and_reset_queryables_answer(lockstep_agent):
