@@ -16,9 +16,11 @@ Per world seed and task (every task of :data:`manipulation.tasks.TASKS` for each
    (:func:`~manipulation.start_pose.draw_start_pose`, 15-30 cm and up to 15 deg from the
    pre-grasp pose, target in view), a point on the straight path from it to the pre-grasp
    pose (a quarter in the first half, half in the second, a quarter in the last tenth,
-   where the answer is "you are there"), moved by up to 1 cm + 10 % of the distance left
-   and turned by up to 1 deg + 10 % of the angle left, as a servoed arm strays; a pose
-   that loses the target's point from the image is drawn again.
+   where the answer is "you are there"); for half of them the orientation is taken at
+   another point of the path, drawn on its own (a servo arrives near the position still
+   turned); then moved by up to 1 cm + 10 % of the distance left and turned by up to
+   3 deg + 10 % of the angle left, as a servoed arm strays; a pose that loses the
+   target's point from the image is drawn again.
 3. For each: the wrist view (``size`` px), the seven target numbers, and the view one
    oracle step ahead (``step_m``/``step_rad`` along the straight path; for measuring
    subgoal quality); the overhead view once per scene.
@@ -46,7 +48,7 @@ import numpy as np
 from i2s_flight.datasets.format import EVAL_SEED_START
 from i2s_flight.datasets.poses import REACH_KIND, merge_reach_parts
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 POSE_STREAM = 0x4EAC
 SHARD_SEEDS = 20
 _TRIES = 50
@@ -56,7 +58,7 @@ _TRIES = 50
 class ReachPosesConfig:
     seeds: int = 400  # world seeds, from seed_start; every task for each
     seed_start: int = 0
-    samples: int = 16  # poses per scene (seed x task)
+    samples: int = 24  # poses per scene (seed x task)
     size: int = 64
     step_m: float = 0.1  # the oracle step of the "next view" (the reach missions' oracle)
     step_rad: float = 0.2
@@ -112,12 +114,17 @@ def _draw_pose(
         s = float(rng.uniform(0.9, 1.0))
     else:
         s = float(rng.uniform(0.5, 1.0))
+    # The orientation's progress is drawn on its own: a servo that follows imperfect
+    # subgoals arrives near the pre-grasp position still turned by what its first views
+    # could not tell apart from a shift, and the editor must see such views to correct them.
+    s_rot = s if rng.uniform() < 0.5 else float(rng.uniform(0.0, 1.0))
     T = interpolate_pose(start, goal, s)
+    T[:3, :3] = interpolate_pose(start, goal, s_rot)[:3, :3]
     left = ReachParams.between(T, goal, 0.0)
     r = (0.01 + 0.1 * left.distance_m) * float(rng.uniform()) ** (1 / 3)
     u = rng.standard_normal(3)
     T[:3, 3] += r * u / max(float(np.linalg.norm(u)), 1e-9)
-    a = math.radians(1.0) + 0.1 * left.angle_rad
+    a = math.radians(3.0) + 0.1 * left.angle_rad
     w = rng.standard_normal(3)
     w *= a * float(rng.uniform()) / max(float(np.linalg.norm(w)), 1e-9)
     T[:3, :3] = T[:3, :3] @ rotvec_to_matrix(w)
