@@ -3,7 +3,6 @@ companion computer without PyBullet, torch or diffusers can still fly."""
 
 from __future__ import annotations
 
-import logging
 import re
 from enum import Enum
 from pathlib import Path
@@ -11,6 +10,8 @@ from typing import Annotated, Any
 
 import typer
 from typer.core import TyperOption
+
+from i2s_flight.app.console import setup_logging
 
 _display_type_rich = TyperOption.display_type_rich
 
@@ -41,12 +42,7 @@ class Autopilot(str, Enum):
 def _root(
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False,
 ) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
-    # matplotlib says "generated new fontManager" at INFO on a first run: not ours to say
-    logging.getLogger("matplotlib").setLevel(logging.WARNING)
+    setup_logging(verbose)
 
 
 @app.command()

@@ -29,6 +29,7 @@ from typing import Any
 
 from rich.console import Console
 
+from i2s_flight.app.console import stderr_console
 from i2s_flight.app.flier import (
     EXIT_FAILED,
     EXIT_INVALID,
@@ -58,7 +59,7 @@ LOCKSTEP_CAMERA_STALE_S = 1.0
 
 
 def fly(opts: FlyOptions) -> int:
-    console = Console(stderr=True, soft_wrap=True)  # no 80-column wrap in a log file or CI
+    console = stderr_console()  # the log handler's: log records print above the live table
     # 1. Validate everything before touching a socket.
     try:
         mission = load_mission(opts.path)
