@@ -11,20 +11,26 @@ MAVSDK differences the app should know about:
   crashed controller from PX4's offboard-loss failsafe: the app needs its own watchdog.
 - Every action waits for its COMMAND_ACK inside MAVSDK (0.5 s, 3 retries); we add a
   wall-clock timeout around each and confirm mode changes in the telemetry.
+- libcmavsdk prints its own log to stdout (ANSI colours even into a file, its own clock);
+  we take it over and log it at DEBUG, as ``MAVSDK <level>: ...``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import atexit
 import contextlib
+import functools
 import json
 import logging
 import math
+import re
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any, TypeVar
 
 import numpy as np
+from mavsdk import LogLevel, log_subscribe, log_unsubscribe
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
@@ -51,12 +57,34 @@ from i2s_flight.autopilot.url import ConnectionUrl, parse_url
 from i2s_flight.types import BodyVelocityCommand
 
 log = logging.getLogger(__name__)
+native_log = logging.getLogger(f"{__name__}.lib")  # libcmavsdk's own messages
 
 T = TypeVar("T")
 PROOF_OF_LIFE_S = 0.3  # MAVSDK streams the first setpoint at 20 Hz; let some reach PX4
 MODE_CONFIRM_S = 2.5
 COMMAND_TIMEOUT_S = 5.0  # MAVSDK's own retries end well before this
 _MODE_NAMES = {"RETURN_TO_LAUNCH": "RTL"}  # otherwise MAVSDK's FlightMode names
+_ANSI_ESCAPE = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]")
+
+
+def _on_native_log(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+    """One libcmavsdk message as a DEBUG record; True: MAVSDK prints nothing itself."""
+    where = f" ({file}:{line})" if file else ""
+    text = _ANSI_ESCAPE.sub("", message).rstrip()
+    native_log.debug("MAVSDK %s: %s%s", level.name.lower(), text, where)
+    return True
+
+
+@functools.cache  # once a process: the subscription is libcmavsdk's, not one Mavsdk's
+def _route_native_log() -> None:
+    """Send libcmavsdk's log through ours. Left to itself it writes to stdout from its own
+    threads: lines with colour codes and another clock format among ours, through the
+    live display and into log files (issue 18). Its warnings and errors are DEBUG too:
+    the failures the app must hear of come back from the call that failed (a
+    MavsdkConnectionError, a result code, our timeouts) and it reports those itself."""
+    log_subscribe(_on_native_log)
+    # A MAVSDK thread left running must not call into an interpreter that is shutting down.
+    atexit.register(log_unsubscribe)
 
 
 def _mode_name(flight_mode: Any) -> str:
@@ -131,6 +159,7 @@ class MavsdkAutopilot:
             return
         if self._closed:
             raise AutopilotError(f"{self.name}: closed; make a new one to reconnect")
+        _route_native_log()  # before Mavsdk(): it says its version on creation
         cfg = Configuration.create_with_component_type(self._component_type)
         self._mavsdk = Mavsdk(cfg)
         try:
