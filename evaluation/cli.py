@@ -35,7 +35,7 @@ def eval_door(
     methods: Annotated[
         str,
         typer.Option(
-            help="Comma-separated: oracle, rtvs-final, cam-axis, ip2p:DIR, pose-diffusion:DIR."
+            help="Comma-separated: oracle, rtvs-final, cam-axis, ip2p:DIR, warp:DIR, pose-diffusion:DIR."
         ),
     ],
     out: Out,
@@ -159,7 +159,10 @@ def _seeds_and_methods(
 def eval_reach(
     seeds: Seeds,
     methods: Annotated[
-        str, typer.Option(help="Comma-separated: oracle, rtvs-final, cam-axis, ip2p:DIR.")
+        str,
+        typer.Option(
+            help="Comma-separated: oracle, rtvs-final, cam-axis, ip2p:DIR, reach-warp:DIR."
+        ),
     ],
     out: Out,
     tasks: Annotated[
