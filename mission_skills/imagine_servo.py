@@ -37,7 +37,7 @@ from i2s_flight.servo.metrics import SubgoalServo, subgoal_servo
 from i2s_flight.types import Frame
 from mission_skills import schema
 from mission_skills.servo_inputs import ServoInputs, subgoal_tilt
-from mission_skills.skill import SKILLS, SkillContext, SkillResult
+from mission_skills.skill import SKILLS, ArmSurface, SkillContext, SkillResult
 
 #: A subgoal that takes longer than this to imagine aborts the skill (then hold, land).
 DEFAULT_FORESIGHT_TIMEOUT_S = 30.0
@@ -69,7 +69,8 @@ class ImagineServo:
         assert ctx.foresight is not None
         rt = ctx.robot
         rt.hold("skill_hold")
-        observation = Observation(frame, rt.aux_frames())
+        own_pose = rt.pose_base_cam() if isinstance(rt, ArmSurface) else rt.camera_pose()
+        observation = Observation(frame, rt.aux_frames(), own_pose)
         # Owned here: cancelled and awaited in the finally below, whatever way this ends.
         task = asyncio.create_task(
             ctx.foresight.imagine(observation, self.step.prompt), name="imagine"

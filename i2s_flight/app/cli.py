@@ -508,6 +508,13 @@ def train_foresight(
     views: Annotated[
         int, typer.Option(help="reach-warp: 2 (wrist and overhead, multi-view) or 1 (wrist).")
     ] = 2,
+    pose_input: Annotated[
+        bool,
+        typer.Option(
+            "--pose-input",
+            help="reach-warp: the model also reads the arm's own wrist-camera pose (kinematics).",
+        ),
+    ] = False,
     val: Annotated[
         Path | None,
         typer.Option(
@@ -573,7 +580,10 @@ def train_foresight(
     """Train a foresight model (docs/foresight.md): InstructPix2Pix (--kind ip2p) or the
     warp editor (--kind warp); the final model is OUT/model."""
     if kind in ("warp", "reach-warp"):
-        _train_warp(kind, data, out, val, steps, lr, batch_size, threads, seed, max_minutes, views)
+        _train_warp(
+            kind, data, out, val, steps, lr, batch_size, threads, seed, max_minutes, views,
+            pose_input,
+        )  # fmt: skip
         return
     if kind != "ip2p":
         raise typer.BadParameter(f"--kind: expected ip2p, warp or reach-warp, got {kind!r}")
@@ -624,6 +634,7 @@ def _train_warp(
     seed: int,
     max_minutes: float | None,
     views: int,
+    pose_input: bool = False,
 ) -> None:
     from i2s_flight.foresight.warp_train import WarpTrainConfig, train_warp
 
@@ -647,7 +658,7 @@ def _train_warp(
 
             if views not in (1, 2):
                 raise typer.BadParameter(f"--views: 1 or 2, got {views}")
-            cfg = ReachWarpTrainConfig(**common, views=views)
+            cfg = ReachWarpTrainConfig(**common, views=views, pose_input=pose_input)
             report = train_reach_warp(data, out, cfg, val=val, progress=typer.echo)
     except ValueError as e:
         typer.echo(f"train-foresight: {e}", err=True)

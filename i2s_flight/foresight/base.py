@@ -53,10 +53,14 @@ class ForesightTimeout(ForesightError, TimeoutError):
 @dataclass(frozen=True)
 class Observation:
     """What a subgoal is imagined from: the current frame, and extra views for multi-view
-    models. ``frame.pose_true`` is privileged (simulators only)."""
+    models. ``frame.pose_true`` is privileged (simulators only). ``camera_pose``: the
+    camera's pose from the robot's OWN state, not a simulator's (an arm's kinematics,
+    ``T_base_cam``; a drone's autopilot estimate, ``T_ned_cam``), for models that read it;
+    None when unknown."""
 
     frame: Frame
     aux_frames: tuple[Frame, ...] = ()
+    camera_pose: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.frame, Frame):

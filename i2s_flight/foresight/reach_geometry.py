@@ -39,6 +39,17 @@ PARAM_NAMES = ("tx_m", "ty_m", "tz_m", "rx_rad", "ry_rad", "rz_rad", "standoff_m
 MIN_PLANE_DEPTH_M = 0.03  # the plane is never put closer than this (a degenerate warp)
 
 
+#: How many numbers of the arm's own wrist-camera pose a model that reads it takes.
+POSE_INPUTS = 12
+
+
+def pose_vector(T_base_cam: np.ndarray) -> np.ndarray:
+    """The arm's wrist-camera pose as the network reads it: ``R_base_cam`` row-major, then
+    ``p_base_cam_m`` (N x 4 x 4 -> N x 12, float32)."""
+    T = np.asarray(T_base_cam, dtype=np.float32).reshape(-1, 4, 4)
+    return np.concatenate([T[:, :3, :3].reshape(-1, 9), T[:, :3, 3]], axis=1)
+
+
 def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     R, _ = cv2.Rodrigues(np.asarray(rotvec, dtype=np.float64).reshape(3, 1))
     return np.asarray(R, dtype=np.float64)

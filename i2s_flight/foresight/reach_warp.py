@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from i2s_flight.foresight.base import FORESIGHTS, ForesightError, Observation
-from i2s_flight.foresight.reach_geometry import ReachParams, warp_view
+from i2s_flight.foresight.reach_geometry import ReachParams, pose_vector, warp_view
 from i2s_flight.foresight.warp import WarpForesight
 
 MODEL_KIND = "i2s-reach-warp"  # = warp_model.REACH_MODEL_KIND (that module imports torch)
@@ -61,6 +61,7 @@ class ReachWarpForesight(WarpForesight):
         self.step_m, self.step_rad = float(step_m), float(step_rad)
         self.arrive_m, self.arrive_rad = float(arrive_m), math.radians(arrive_deg)
         self.views = int(config.get("views", 1))
+        self.pose_inputs = int(config.get("pose_inputs", 0))
         self._start_worker(config, torch_threads)
 
     def _edit(self, observation: Observation, prompt: str) -> tuple[np.ndarray, dict[str, Any]]:
@@ -75,7 +76,15 @@ class ReachWarpForesight(WarpForesight):
                     "camera.overhead: true in the mission"
                 )
             images += [f.rgb for f in aux[: self.views - 1]]
-        params = ReachParams.from_array(self._predict(images, prompt))
+        pose = None
+        if self.pose_inputs:
+            if observation.camera_pose is None:
+                raise ForesightError(
+                    f"reach_warp: model {str(self.model_dir)!r} reads the arm's wrist-camera "
+                    "pose (its kinematics) and the observation has none"
+                )
+            pose = pose_vector(observation.camera_pose)[0]
+        params = ReachParams.from_array(self._predict(images, prompt, pose))
         arrived = params.distance_m < self.arrive_m and params.angle_rad < self.arrive_rad
         fraction = params.step_fraction(self.step_m, self.step_rad)
         if arrived:

@@ -27,7 +27,14 @@ import numpy as np
 import torch
 
 from i2s_flight.datasets.poses import load_reach_poses
-from i2s_flight.foresight.reach_geometry import PARAM_NAMES, ReachParams, rotation_error, warp_view
+from i2s_flight.foresight.reach_geometry import (
+    PARAM_NAMES,
+    POSE_INPUTS,
+    ReachParams,
+    pose_vector,
+    rotation_error,
+    warp_view,
+)
 from i2s_flight.foresight.warp_model import (
     REACH_MODEL_KIND,
     WarpNet,
@@ -52,6 +59,7 @@ class ReachWarpTrainConfig:
     channels: tuple[int, ...] = (16, 32, 64, 128)
     hidden: int = 256
     views: int = 2  # 1: the wrist view only; 2: wrist and overhead (multi-view)
+    pose_input: bool = False  # also the arm's own wrist-camera pose (its kinematics)
     step_m: float = 0.1  # the editor's step toward the pre-grasp pose (documentation)
     step_rad: float = 0.2
 
@@ -111,6 +119,7 @@ def train_reach_warp(
         kind=REACH_MODEL_KIND,
         params=PARAM_NAMES,
         views=config.views,
+        pose_inputs=POSE_INPUTS if config.pose_input else 0,
     )
     torch.manual_seed(config.seed)
     model = WarpNet(net_cfg)
@@ -129,6 +138,7 @@ def train_reach_warp(
     rng = np.random.default_rng([config.seed, step])
     y_all = torch.from_numpy(((targets - mean) / std).astype(np.float32))
     prompts_all = torch.from_numpy(task_of.astype(np.int64))
+    pose_all = torch.from_numpy(pose_vector(ds["T_base_cam"])) if config.pose_input else None
     with open(out / "loss.jsonl", "a", encoding="utf-8") as loss_log:
         t0, last_print = time.monotonic() - spent_s, 0.0
         budget_s = None if config.max_minutes is None else config.max_minutes * 60.0
@@ -142,7 +152,8 @@ def train_reach_warp(
             x = stack_views(images[idx], overhead[scene_of[idx]], config.views)
             x = _augment(x, config.views, rng)
             y, p = y_all[idx], prompts_all[idx]
-            loss = torch.nn.functional.smooth_l1_loss(model(x, p), y, beta=0.5)
+            pose = None if pose_all is None else pose_all[idx]
+            loss = torch.nn.functional.smooth_l1_loss(model(x, p, pose), y, beta=0.5)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -203,10 +214,13 @@ def predict(
     wrist: np.ndarray,
     overhead: np.ndarray | None,
     prompt_index: np.ndarray,
+    T_base_cam: np.ndarray | None = None,
     batch: int = 256,
 ) -> np.ndarray:
-    """The seven numbers for N views (N x S x S x 3 uint8 at the model's size)."""
+    """The seven numbers for N views (N x S x S x 3 uint8 at the model's size); models
+    that read the arm's pose take it from ``T_base_cam`` (N x 4 x 4)."""
     out = []
+    poses = None if T_base_cam is None else torch.from_numpy(pose_vector(T_base_cam))
     with torch.no_grad():
         for k in range(0, len(wrist), batch):
             sl = slice(k, k + batch)
@@ -214,7 +228,8 @@ def predict(
                 wrist[sl], None if overhead is None else overhead[sl], model.config.views
             )
             p = torch.from_numpy(np.asarray(prompt_index[sl], dtype=np.int64))
-            out.append(model.denormalise(model(x, p)))
+            pose = None if poses is None or not model.config.pose_inputs else poses[sl]
+            out.append(model.denormalise(model(x, p, pose)))
     return np.concatenate(out)
 
 
@@ -229,7 +244,7 @@ def evaluate_reach_warp(model: WarpNet, val: Path) -> dict[str, Any]:
     images, nxt, targets, K = ds["images"], ds["next_images"], ds["targets"], ds["K"]
     step_m, step_rad = manifest["step_m"], manifest["step_rad"]
     overhead = ds["overhead"][ds["scene_of"]]
-    pred = predict(model, images, overhead, ds["tasks"])
+    pred = predict(model, images, overhead, ds["tasks"], ds["T_base_cam"])
     t_err = np.linalg.norm(pred[:, :3] - targets[:, :3], axis=1)
     r_err = np.degrees([rotation_error(p[3:6], t[3:6]) for p, t in zip(pred, targets, strict=True)])
     near = np.linalg.norm(targets[:, :3], axis=1) < NEAR_M
@@ -248,6 +263,7 @@ def evaluate_reach_warp(model: WarpNet, val: Path) -> dict[str, Any]:
         "pairs": len(copy),
         "seeds": [int(ds["seeds"].min()), int(ds["seeds"].max())],
         "views": model.config.views,
+        "pose_input": bool(model.config.pose_inputs),
     }
     for name, v in rows.items():
         a = np.array(v)

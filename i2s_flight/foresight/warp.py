@@ -172,8 +172,11 @@ class WarpForesight:
                 raise ForesightError(f"{self.name}: {e}") from e
         return self._model
 
-    def _predict(self, images: list[np.ndarray], prompt: str) -> np.ndarray:
-        """The model's numbers for the views (main first), each resized to its input."""
+    def _predict(
+        self, images: list[np.ndarray], prompt: str, pose: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The model's numbers for the views (main first), each resized to its input, and
+        (models that read it) the camera pose vector."""
         import torch
 
         model = self._ensure_loaded()
@@ -182,8 +185,9 @@ class WarpForesight:
         ]
         x = torch.from_numpy(np.ascontiguousarray(np.concatenate(small, axis=2)))
         x = x.permute(2, 0, 1)[None].float() / 255.0
+        p = None if pose is None else torch.from_numpy(np.asarray(pose, dtype=np.float32))[None]
         with torch.no_grad():
-            y = model(x, torch.tensor([model.prompt_index(prompt)]))
+            y = model(x, torch.tensor([model.prompt_index(prompt)]), p)
         return np.asarray(model.denormalise(y)[0])
 
     def _edit(self, observation: Observation, prompt: str) -> tuple[np.ndarray, dict[str, Any]]:

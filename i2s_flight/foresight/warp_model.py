@@ -47,6 +47,9 @@ class WarpNetConfig:
     kind: str = MODEL_KIND
     params: tuple[str, ...] = PARAM_NAMES  # the output numbers, in order
     views: int = 1  # RGB images stacked along the channels (main view first)
+    # Numbers of the robot's own camera pose (the arm's kinematics: R_base_cam row-major
+    # and p_base_cam_m, 12) added to the image features; 0: images only.
+    pose_inputs: int = 0
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -92,6 +95,7 @@ class WarpNet(nn.Module):
         side = config.size // 2 ** len(config.channels)
         self.flat = config.channels[-1] * side * side
         self.fc = nn.Linear(self.flat, config.hidden)
+        self.pose = nn.Linear(config.pose_inputs, config.hidden) if config.pose_inputs else None
         self.prompt = nn.Embedding(len(config.prompts), 2 * config.hidden)
         nn.init.zeros_(self.prompt.weight)
         self.head = nn.Sequential(
@@ -105,11 +109,18 @@ class WarpNet(nn.Module):
         )
         self.register_buffer("coords", torch.stack([xs, ys])[None], persistent=False)
 
-    def forward(self, rgb: torch.Tensor, prompt_index: torch.Tensor) -> torch.Tensor:
-        """``rgb``: N x 3V x S x S in [0, 1]; returns N x P standardised numbers."""
+    def forward(
+        self, rgb: torch.Tensor, prompt_index: torch.Tensor, pose: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``rgb``: N x 3V x S x S in [0, 1]; ``pose``: N x pose_inputs (models that take
+        it); returns N x P standardised numbers."""
         coords: torch.Tensor = self.coords  # type: ignore[assignment]
         x = torch.cat([rgb * 2.0 - 1.0, coords.expand(rgb.shape[0], -1, -1, -1)], dim=1)
         h = self.fc(self.stages(x).flatten(1))
+        if self.pose is not None:
+            if pose is None:
+                raise ValueError("this model reads the camera pose too; none was given")
+            h = h + self.pose(pose)
         scale, shift = self.prompt(prompt_index).chunk(2, dim=1)
         return self.head(h * (1.0 + scale) + shift)
 

@@ -136,6 +136,16 @@ def test_reach_missions_per_method(tmp_path: Path) -> None:
     (pd,) = parse_methods(f"pose-diffusion:{model}")
     with pytest.raises(ValueError, match="arm missions do not have"):
         reach_method_mission(base, pd, None)
+    # A reach_warp model reads the overhead view when it is multi-view, and only then.
+    for views in (1, 2):
+        folder = tmp_path / f"rw{views}"
+        folder.mkdir()
+        (folder / "config.json").write_text(json.dumps({"kind": "i2s-reach-warp", "views": views}))
+        (rw,) = parse_methods(f"reach-warp:{folder}")
+        data = reach_method_mission(base, rw, None)
+        assert data["foresight"]["backend"] == "reach_warp"
+        assert data["foresight"]["options"]["model_dir"] == str(folder)
+        assert data["camera"]["overhead"] is (views == 2)
 
 
 def test_tasks_by_name() -> None:

@@ -82,7 +82,9 @@ def test_the_true_numbers_warp_the_wrist_view_close_to_the_next_one(sim) -> None
     assert np.mean(warped) < 0.5 * np.mean(copy), (warped, copy)
 
 
-def _tiny_model(folder: Path, mean: tuple[float, ...], views: int = 2) -> Path:
+def _tiny_model(
+    folder: Path, mean: tuple[float, ...], views: int = 2, pose_inputs: int = 0
+) -> Path:
     from i2s_flight.foresight.reach_geometry import PARAM_NAMES
     from i2s_flight.foresight.warp_model import (
         REACH_MODEL_KIND,
@@ -102,6 +104,7 @@ def _tiny_model(folder: Path, mean: tuple[float, ...], views: int = 2) -> Path:
         kind=REACH_MODEL_KIND,
         params=PARAM_NAMES,
         views=views,
+        pose_inputs=pose_inputs,
     )
     return save_warp_model(WarpNet(cfg), folder)
 
@@ -147,6 +150,13 @@ def test_the_backend_refuses_what_it_cannot_edit(sim, tmp_path: Path) -> None:
         FORESIGHTS.create("warp", model_dir=str(model))
     with pytest.raises(ForesightError, match="step_m must be > 0"):
         FORESIGHTS.create("reach_warp", model_dir=str(model), step_m=0.0)
+    posed = _tiny_model(tmp_path / "pose", (0.0, 0.0, 0.2, 0.0, 0.0, 0.0, 0.15), pose_inputs=12)
+    obs = Observation(_frame(sim), (_frame(sim, "overhead"),))
+    with pytest.raises(ForesightError, match="reads the arm's wrist-camera pose"):
+        _imagine(FORESIGHTS.create("reach_warp", model_dir=str(posed)), obs)
+    obs = Observation(obs.frame, obs.aux_frames, camera_pose=sim.T_base_cam())  # kinematics
+    sub = _imagine(FORESIGHTS.create("reach_warp", model_dir=str(posed)), obs)
+    assert sub.info["arrived"] is False
     single = _tiny_model(tmp_path / "one", (0.0, 0.0, 0.2, 0.0, 0.0, 0.0, 0.15), views=1)
     sub = _imagine(FORESIGHTS.create("reach_warp", model_dir=str(single)), Observation(_frame(sim)))
     assert sub.info["arrived"] is False
