@@ -1,7 +1,8 @@
-"""Reach benchmark: success rate and the judge's errors per task, for the oracle foresight
+"""Reach benchmark: success rate and the judge's errors per task, for the shipped learned
+editor, the oracle foresight
 and the paper's two baselines, through the same machinery as ``i2s-flight mission``.
 
-    .venv/bin/python benchmarks/reach.py                       # 5 tasks x 3 methods x 10 seeds
+    .venv/bin/python benchmarks/reach.py                       # 5 tasks x 4 methods x 10 seeds
     .venv/bin/python benchmarks/reach.py --tasks red_cube --seeds 3 --methods oracle
     .venv/bin/python benchmarks/reach.py ... --json reach.json      # headline metrics too
 
@@ -36,7 +37,8 @@ from mission_skills.schema import MISSIONS_DIR, load_mission  # noqa: E402
 TASKS = ("red_cube", "charger", "window", "sorter_round", "stack_top")
 #: method -> (foresight, controller): the paper's comparison.
 METHODS: dict[str, tuple[str | None, str | None]] = {
-    "oracle": (None, None),  # the mission's own: oracle foresight, RTVS
+    "reach_warp": (None, None),  # the mission's own: the shipped learned editor, RTVS
+    "oracle": ("oracle", None),  # the privileged oracle (its default 6 cm / 0.15 rad steps)
     "final-image+rtvs": ("final-image", "rtvs"),
     "final-image+cam-axis": ("final-image", "cam-axis"),
 }

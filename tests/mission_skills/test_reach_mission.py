@@ -39,6 +39,16 @@ SEEDS = range(10)
 ROOT = Path(__file__).resolve().parents[2]
 
 
+def _oracle_mission(task: str, tmp: Path) -> Path:
+    """The shipped mission flown with the privileged oracle, at the mission's step sizes."""
+    data = yaml.safe_load((MISSIONS_DIR / f"reach_{task}.yaml").read_text())
+    steps = {k: data["foresight"]["options"][k] for k in ("step_m", "step_rad")}
+    data["foresight"] = {"backend": "oracle", "options": steps}
+    path = tmp / f"reach_{task}_oracle.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
 def _summary(out: Path) -> dict[str, Any]:
     (run,) = sorted(out.iterdir())
     return dict(json.loads((run / "summary.json").read_text()))
@@ -51,7 +61,7 @@ def test_oracle_reaches_in_at_least_8_of_10_seeds(
     task: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv(PORTS_ENV, "18050-18069")
-    path = MISSIONS_DIR / f"reach_{task}.yaml"
+    path = _oracle_mission(task, tmp_path)
     mission = load_mission(path)
     assert isinstance(mission, ArmMission)
     rows = []
@@ -90,11 +100,52 @@ def test_oracle_reaches_in_at_least_8_of_10_seeds(
             assert steps[1]["ok"], steps[1]
 
 
+#: Fresh held-out scenes for the shipped editor: no model, setting or threshold was chosen
+#: on them (the evaluation in docs/results.md flies 1000000-1000009).
+LEARNED_SEEDS = range(1_000_010, 1_000_013)
+LEARNED_MIN_REACHED = 10  # of 15
+
+
+@pytest.mark.flight
+@pytest.mark.timeout(1200)
+def test_the_shipped_editor_reaches_fresh_held_out_scenes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The shipped missions as they are: the learned ``reach_warp`` editor (models/reach),
+    the agent serving nothing privileged (no renders, no true pose in the frames)."""
+    monkeypatch.setenv(PORTS_ENV, "18050-18069")
+    rows = []
+    for task in TASKS:
+        path = MISSIONS_DIR / f"reach_{task}.yaml"
+        mission = load_mission(path)
+        assert isinstance(mission, ArmMission)
+        with EmbeddedAgent(agent_options(mission, task, privileged=False)) as agent:
+            for seed in LEARNED_SEEDS:
+                out = tmp_path / f"{task}-{seed}"
+                opts = FlyOptions(
+                    path=path, connect=agent.zenoh_endpoint, seed=seed, out=out, live=False,
+                    plots=False,
+                )  # fmt: skip
+                code = fly(opts)
+                rows.append((task, seed, code, _summary(out)))
+    print("\ntask seed outcome exit lin_err_m rot_err")
+    for task, seed, code, s in rows:
+        j = s.get("judge") or {}
+        print(f"  {task} {seed} {s['outcome']} {code} {j.get('lin_err_m')} {j.get('rot_err')}")
+        assert s["foresight"] == "reach_warp"
+        assert code == (EXIT_OK if s["outcome"] == "reached" else EXIT_FAILED)
+        if s["outcome"] == "reached":
+            assert j["lin_err_m"] < 0.03 and j["rot_err"] < 0.03 and not j["contacts"]
+    reached = sum(s["outcome"] == "reached" for *_, s in rows)
+    assert reached >= LEARNED_MIN_REACHED, [(t, sd, s["outcome"]) for t, sd, _, s in rows]
+
+
 @pytest.mark.timeout(180)
 def test_the_cli_starts_its_agent_and_reaches(tmp_path: Path) -> None:
     env = dict(os.environ, **{PORTS_ENV: "18070-18079"})
     mission = MISSIONS_DIR / "reach_red_cube.yaml"
-    cmd = [sys.executable, "-m", "i2s_flight.app.cli", "mission", str(mission), "--seed", "3"]
+    seed = "1000002"  # held out; the shipped learned editor (a seed it reaches)
+    cmd = [sys.executable, "-m", "i2s_flight.app.cli", "mission", str(mission), "--seed", seed]
     res = subprocess.run(
         [*cmd, "--no-live", "--out", str(tmp_path)],
         cwd=ROOT,
@@ -107,6 +158,8 @@ def test_the_cli_starts_its_agent_and_reaches(tmp_path: Path) -> None:
     s = _summary(tmp_path)
     assert s["outcome"] == "reached" and s["exit_code"] == 0
     assert s["connection"].startswith("tcp/127.0.0.1:180"), "the embedded agent's own port"
+    # The learned editor flew it, and the agent served nothing privileged.
+    assert s["foresight"] == "reach_warp" and s["sim_privileged"] is False
     run = Path(s["run_dir"])
     from i2s_flight.app.flightlog import read_log
 
@@ -165,7 +218,8 @@ def test_every_shipped_reach_mission_is_an_arm_mission_for_its_task() -> None:
         m = load_mission(MISSIONS_DIR / f"reach_{task}.yaml")
         assert isinstance(m, ArmMission) and m.kind == "arm"
         assert m.robot.task == task and m.robot.connection == "sim"
-        assert m.foresight is not None and m.foresight.backend == "oracle"
+        assert m.foresight is not None and m.foresight.backend == "reach_warp"
+        assert m.foresight.options["model_dir"] == "models/reach" and m.camera.overhead
         servo, grasp = m.steps
         assert servo.skill == "imagine_servo" and servo.prompt == get_task(task).prompt
         assert isinstance(grasp, Grasp) and grasp.speed_m_s <= m.limits.max_speed_m_s
