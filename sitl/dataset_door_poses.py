@@ -26,21 +26,17 @@ client each.
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from i2s_flight.datasets.format import EVAL_SEED_START
-from i2s_flight.datasets.poses import KIND
+from i2s_flight.datasets.poses import KIND, generate_shards
 
 GENERATOR_VERSION = 1
 POSE_STREAM = 0x5EED
@@ -184,39 +180,8 @@ def generate_door_poses(
     out: Path, config: DoorPosesConfig, jobs: int = 1, progress: Callable[[str], None] = print
 ) -> int:
     """Render the shards that are missing; returns the number of samples in the folder."""
-    out.mkdir(parents=True, exist_ok=True)
-    manifest_path = out / "manifest.json"
-    manifest = config.manifest()
-    if manifest_path.exists():
-        old = json.loads(manifest_path.read_text())
-        diff = sorted(k for k in set(old) | set(manifest) if old.get(k) != manifest.get(k))
-        if diff:
-            raise ValueError(
-                f"{out}: made with other arguments ({', '.join(diff)}); use a new --out"
-            )
-    else:
-        manifest_path.write_text(json.dumps(manifest, indent=1) + "\n")
-    shards = out / "shards"
-    shards.mkdir(exist_ok=True)
     firsts = range(config.seed_start, config.seed_start + config.seeds, SHARD_SEEDS)
-    todo = [f for f in firsts if not (shards / f"{f:07d}.npz").exists()]
-    progress(
-        f"door-poses: {len(firsts)} shards of {SHARD_SEEDS} seeds, {len(firsts) - len(todo)} done, {len(todo)} to render -> {out}"
-    )
-    t0 = time.monotonic()
-    args = [(f, config, str(shards / f"{f:07d}.npz")) for f in todo]
-    if jobs <= 1:
-        for i, a in enumerate(args, 1):
-            first, n = _render_shard(a)
-            progress(
-                f"[{i}/{len(args)}] seeds {first}+: {n} samples, {time.monotonic() - t0:.0f} s"
-            )
-    else:
-        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(_render_shard, a) for a in args]
-            for i, f in enumerate(as_completed(futures), 1):
-                first, n = f.result()
-                progress(
-                    f"[{i}/{len(args)}] seeds {first}+: {n} samples, {time.monotonic() - t0:.0f} s"
-                )
-    return sum(int(np.load(p)["seeds"].shape[0]) for p in sorted(shards.glob("*.npz")))
+    return generate_shards(
+        out, config.manifest(), firsts, _render_shard, config, jobs, progress,
+        f"door-poses: {len(firsts)} shards of {SHARD_SEEDS} seeds",
+    )  # fmt: skip

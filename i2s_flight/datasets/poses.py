@@ -5,7 +5,12 @@ generator, which renders in the SITL's world, is ``sitl/dataset_door_poses.py``.
 from __future__ import annotations
 
 import json
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -57,3 +62,49 @@ def merge_reach_parts(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarra
     merged = {k: np.concatenate(v) for k, v in out.items()}
     merged["K"] = parts[0]["K"]
     return merged
+
+
+def generate_shards(
+    out: Path,
+    manifest: dict[str, Any],
+    firsts: Sequence[int],
+    render_shard: Callable[[tuple[int, Any, str]], tuple[int, int]],
+    config: Any,
+    jobs: int,
+    progress: Callable[[str], None],
+    what: str,
+) -> int:
+    """The pose sets' shared driver: refuse a folder made with another ``manifest``,
+    render the shards (first seeds ``firsts``) that are missing, one after another or in
+    ``jobs`` spawned processes, with ``render_shard((first, config, path))`` (a module
+    function: it is pickled), and return the number of samples in the folder."""
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / "manifest.json"
+    if manifest_path.exists():
+        old = json.loads(manifest_path.read_text())
+        diff = sorted(k for k in set(old) | set(manifest) if old.get(k) != manifest.get(k))
+        if diff:
+            raise ValueError(
+                f"{out}: made with other arguments ({', '.join(diff)}); use a new --out"
+            )
+    else:
+        manifest_path.write_text(json.dumps(manifest, indent=1) + "\n")
+    shards = out / "shards"
+    shards.mkdir(exist_ok=True)
+    todo = [f for f in firsts if not (shards / f"{f:07d}.npz").exists()]
+    progress(f"{what}, {len(firsts) - len(todo)} done, {len(todo)} to render -> {out}")
+    t0 = time.monotonic()
+    args = [(f, config, str(shards / f"{f:07d}.npz")) for f in todo]
+
+    def done(i: int, first: int, n: int) -> None:
+        progress(f"[{i}/{len(args)}] seeds {first}+: {n} samples, {time.monotonic() - t0:.0f} s")
+
+    if jobs <= 1:
+        for i, a in enumerate(args, 1):
+            done(i, *render_shard(a))
+    else:
+        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(render_shard, a) for a in args]
+            for i, fut in enumerate(as_completed(futures), 1):
+                done(i, *fut.result())
+    return sum(int(np.load(p)["seeds"].shape[0]) for p in sorted(shards.glob("*.npz")))

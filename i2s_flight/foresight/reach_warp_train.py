@@ -15,11 +15,8 @@ and the warp with the true numbers.
 
 from __future__ import annotations
 
-import json
-import math
-import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,9 +36,8 @@ from i2s_flight.foresight.warp_model import (
     REACH_MODEL_KIND,
     WarpNet,
     WarpNetConfig,
-    save_warp_model,
 )
-from i2s_flight.foresight.warp_train import _pe, _zoom
+from i2s_flight.foresight.warp_train import _pe, _zoom, fit
 
 NEAR_M = 0.03  # "near the pre-grasp pose": the judge's translation tolerance
 
@@ -123,90 +119,21 @@ def train_reach_warp(
     )
     torch.manual_seed(config.seed)
     model = WarpNet(net_cfg)
-    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out / "checkpoint.pt"
-    step, spent_s = 0, 0.0
-    if ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, weights_only=False)
-        if ckpt["train_config"] != asdict(config) or ckpt["data"] != str(data):
-            raise ValueError(f"{out}: a checkpoint of another run is here; use a new --out")
-        model.load_state_dict(ckpt["model"])
-        opt.load_state_dict(ckpt["opt"])
-        step, spent_s = int(ckpt["step"]), float(ckpt["spent_s"])
-        progress(f"resuming at step {step} ({spent_s / 60:.1f} min spent)")
-    rng = np.random.default_rng([config.seed, step])
     y_all = torch.from_numpy(((targets - mean) / std).astype(np.float32))
     prompts_all = torch.from_numpy(task_of.astype(np.int64))
     pose_all = torch.from_numpy(pose_vector(ds["T_base_cam"])) if config.pose_input else None
-    with open(out / "loss.jsonl", "a", encoding="utf-8") as loss_log:
-        t0, last_print = time.monotonic() - spent_s, 0.0
-        budget_s = None if config.max_minutes is None else config.max_minutes * 60.0
-        model.train()
-        stopped = "steps"
-        while step < config.steps:
-            lr = config.lr * 0.5 * (1 + math.cos(math.pi * step / config.steps))
-            for g in opt.param_groups:
-                g["lr"] = lr
-            idx = rng.integers(0, len(images), size=config.batch_size)
-            x = stack_views(images[idx], overhead[scene_of[idx]], config.views)
-            x = _augment(x, config.views, rng)
-            y, p = y_all[idx], prompts_all[idx]
-            pose = None if pose_all is None else pose_all[idx]
-            loss = torch.nn.functional.smooth_l1_loss(model(x, p, pose), y, beta=0.5)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            step += 1
-            elapsed = time.monotonic() - t0
-            loss_value = float(loss.detach())
-            loss_log.write(
-                json.dumps({"step": step, "loss": loss_value, "lr": lr, "t_s": round(elapsed, 2)})
-                + "\n"
-            )
-            if elapsed - last_print > 30 or step == config.steps:
-                last_print = elapsed
-                progress(
-                    f"step {step}/{config.steps}  loss {loss_value:.4f}  lr {lr:.2e}  {elapsed / 60:.1f} min"
-                )
-            if step % config.checkpoint_every == 0:
-                loss_log.flush()
-                torch.save(
-                    {
-                        "model": model.state_dict(),
-                        "opt": opt.state_dict(),
-                        "step": step,
-                        "spent_s": elapsed,
-                        "train_config": asdict(config),
-                        "data": str(data),
-                    },
-                    ckpt_path,
-                )
-            if budget_s is not None and elapsed >= budget_s:
-                stopped = "time"
-                break
-    model.eval()
-    model.config.trained = {
-        "data": str(data),
-        "data_manifest": manifest,
-        "train_config": asdict(config),
-        "steps": step,
-        "stopped": stopped,
-        "wall_s": round(time.monotonic() - t0, 1),
-        "device": "cpu",
-        "torch_threads": config.threads,
-    }
-    report: dict[str, Any] = {
-        "steps": step,
-        "stopped": stopped,
-        "wall_s": model.config.trained["wall_s"],
-    }
-    if val is not None:
-        report["val"] = evaluate_reach_warp(model, val)
-        model.config.trained["val"] = report["val"]
-    save_warp_model(model, out / "model")
-    (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
-    return report
+
+    def batch_loss(rng: np.random.Generator) -> torch.Tensor:
+        idx = rng.integers(0, len(images), size=config.batch_size)
+        x = _augment(
+            stack_views(images[idx], overhead[scene_of[idx]], config.views), config.views, rng
+        )
+        pose = None if pose_all is None else pose_all[idx]
+        prediction = model(x, prompts_all[idx], pose)
+        return torch.nn.functional.smooth_l1_loss(prediction, y_all[idx], beta=0.5)
+
+    evaluate = None if val is None else lambda: evaluate_reach_warp(model, val)
+    return fit(model, batch_loss, config, data, manifest, out, evaluate, progress)
 
 
 def predict(

@@ -93,6 +93,35 @@ def train_warp(
     )
     torch.manual_seed(config.seed)
     model = WarpNet(net_cfg)
+    prompt0 = torch.zeros(config.batch_size, dtype=torch.long)
+    x_all = _to_tensor(images)
+    y_norm = lambda y: torch.from_numpy(((y - mean) / std).astype(np.float32))  # noqa: E731
+
+    def batch_loss(rng: np.random.Generator) -> torch.Tensor:
+        idx = rng.integers(0, len(images), size=config.batch_size)
+        x, y = _augment(x_all[idx].clone(), targets[idx].copy(), rng)
+        return torch.nn.functional.smooth_l1_loss(model(x, prompt0), y_norm(y), beta=0.5)
+
+    evaluate = None if val is None else lambda: evaluate_warp(model, val)
+    return fit(model, batch_loss, config, data, manifest, out, evaluate, progress)
+
+
+def fit(
+    model: WarpNet,
+    batch_loss: Callable[[np.random.Generator], torch.Tensor],
+    config: Any,
+    data: Path,
+    manifest: dict[str, Any],
+    out: Path,
+    evaluate: Callable[[], dict[str, Any]] | None,
+    progress: Callable[[str], None],
+) -> dict[str, Any]:
+    """The warp editors' training loop (door and reach): AdamW with a cosine learning
+    rate over ``config.steps`` steps of ``batch_loss(rng)``, resumable from
+    ``OUT/checkpoint.pt``, a loss log, then the model and report in ``OUT``.
+    ``config``: a dataclass with the fields of :class:`WarpTrainConfig`'s loop (steps,
+    lr, weight_decay, max_minutes, seed, threads, checkpoint_every); ``evaluate``: the
+    held-out figures, or None."""
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
@@ -106,9 +135,6 @@ def train_warp(
         step, spent_s = int(ckpt["step"]), float(ckpt["spent_s"])
         progress(f"resuming at step {step} ({spent_s / 60:.1f} min spent)")
     rng = np.random.default_rng([config.seed, step])
-    prompt0 = torch.zeros(config.batch_size, dtype=torch.long)
-    x_all = _to_tensor(images)
-    y_norm = lambda y: torch.from_numpy(((y - mean) / std).astype(np.float32))  # noqa: E731
     with open(out / "loss.jsonl", "a", encoding="utf-8") as loss_log:
         t0, last_print = time.monotonic() - spent_s, 0.0
         budget_s = None if config.max_minutes is None else config.max_minutes * 60.0
@@ -118,9 +144,7 @@ def train_warp(
             lr = config.lr * 0.5 * (1 + math.cos(math.pi * step / config.steps))
             for g in opt.param_groups:
                 g["lr"] = lr
-            idx = rng.integers(0, len(images), size=config.batch_size)
-            x, y = _augment(x_all[idx].clone(), targets[idx].copy(), rng)
-            loss = torch.nn.functional.smooth_l1_loss(model(x, prompt0), y_norm(y), beta=0.5)
+            loss = batch_loss(rng)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -168,8 +192,8 @@ def train_warp(
         "stopped": stopped,
         "wall_s": model.config.trained["wall_s"],
     }
-    if val is not None:
-        report["val"] = evaluate_warp(model, val)
+    if evaluate is not None:
+        report["val"] = evaluate()
         model.config.trained["val"] = report["val"]
     save_warp_model(model, out / "model")
     (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
