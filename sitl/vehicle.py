@@ -508,8 +508,9 @@ class Quadrotor:
         else:
             on_ground = False
 
-        self.state = VehicleState.__new__(VehicleState)
-        ns = self.state
+        # Built aside and published in one assignment: other threads (the endpoint, tests)
+        # read ``state`` while the sim thread ticks, and must never see a half-made one.
+        ns = VehicleState.__new__(VehicleState)
         self._ticks += 1
         ns.t_s = self._t0_s + self._ticks * dt
         ns.p_ned_m = np.array((npx, npy, npz))
@@ -519,6 +520,7 @@ class Quadrotor:
         ns.w_frd_rad_s = np.array((nwx, nwy, nwz))
         ns.on_ground = on_ground
         ns.crashed = crashed
+        self.state = ns
 
     # --- controller stages -------------------------------------------------------------
     def _setpoint_control(

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import copy
 import math
+import sys
+import threading
 import time
 
 import numpy as np
@@ -243,6 +245,37 @@ def test_each_step_hands_out_a_fresh_state(hover: Quadrotor) -> None:
     assert hover.state is not before
     assert np.array_equal(before.p_ned_m, p_before)
     assert hover.state.t_s == pytest.approx(before.t_s + hover.dt_s)
+
+
+def test_a_reader_thread_never_sees_a_half_made_state(hover: Quadrotor) -> None:
+    """The sim thread ticks while the endpoint and tests read ``state`` from others.
+
+    CI once read a state whose fields were not yet set (AttributeError on v_ned_m_s);
+    a tiny switch interval makes the threads interleave inside ``step``.
+    """
+    target = ControlTarget.velocity(np.array([1.0, 0.0, 0.0]))
+    done = threading.Event()
+    half_made: list[str] = []
+
+    def tick() -> None:
+        for _ in range(20_000):
+            hover.step(target)
+        done.set()
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        t = threading.Thread(target=tick)
+        t.start()
+        while not done.is_set():
+            st = hover.state
+            for name in ("t_s", "p_ned_m", "v_ned_m_s", "q_ned_frd", "w_frd_rad_s", "crashed"):
+                if not hasattr(st, name):
+                    half_made.append(name)
+        t.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert not half_made, half_made[:5]
 
 
 def test_invalid_inputs_name_the_field() -> None:
