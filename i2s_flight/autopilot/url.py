@@ -12,9 +12,10 @@ connection string                           meaning                             
 ``serial:///dev/ttyACM0:921600``            serial port and baud (57600 if none) ``/dev/ttyACM0`` + baud
 ==========================================  ===================================  ======================
 
-Plain ``udp://`` is deprecated in MAVSDK and rejected here with the replacement it meant;
-so is a pymavlink form (``tcp:127.0.0.1:5760``, as MAVProxy and ArduPilot's docs write it):
-the error quotes the MAVSDK spelling (``tcpout://127.0.0.1:5760``) rather than guess.
+Plain ``udp://`` is deprecated in MAVSDK and rejected here with the replacement it meant.
+pymavlink's own forms (``tcp:127.0.0.1:5760``, ``udpin:0.0.0.0:14550``, ``udp:...`` =
+listen, as MAVProxy, ArduPilot's docs and its SITL write them) are accepted with
+pymavlink's meaning; a bare ``HOST:PORT`` is refused with the two spellings it may mean.
 """
 
 from __future__ import annotations
@@ -113,7 +114,10 @@ def parse_url(url: str | ConnectionUrl) -> ConnectionUrl:
     text = url.strip()
     scheme, sep, rest = text.partition("://")
     if not sep:
-        raise ConnectionUrlError(url, _missing_scheme_separator(text))
+        pymavlink = _pymavlink_form(text)
+        if pymavlink is None:
+            raise ConnectionUrlError(url, _missing_scheme_separator(text))
+        scheme, rest = pymavlink
     scheme = scheme.lower()
     if scheme == "udp":
         raise ConnectionUrlError(
@@ -139,6 +143,19 @@ def parse_url(url: str | ConnectionUrl) -> ConnectionUrl:
     return ConnectionUrl(_NETWORK_SCHEMES[scheme], host=host, port=_port(url, port_text))
 
 
+def _pymavlink_form(text: str) -> tuple[str, str] | None:
+    """pymavlink's ``PREFIX:HOST:PORT`` (``tcp:127.0.0.1:5760``, as MAVProxy, ArduPilot's docs
+    and its SITL banner write it) as (scheme, ``HOST:PORT``); None for anything else.
+
+    Users paste these from ArduPilot's own output (issue 16: a traceback there), and each
+    prefix has one meaning in pymavlink, so they are accepted, not only explained."""
+    prefix, _, rest = text.partition(":")
+    meant = _PYMAVLINK_PREFIXES.get(prefix.lower())
+    if meant is None or not re.match(r"^[^:/]*:[^:]*$", rest):
+        return None
+    return meant, rest
+
+
 def _missing_scheme_separator(text: str) -> str:
     """The reason for a string without ``://``, with the spelling it meant where that is
     clear: pymavlink's ``tcp:HOST:PORT`` is ``tcpout://HOST:PORT``, a bare ``HOST:PORT``
@@ -146,7 +163,9 @@ def _missing_scheme_separator(text: str) -> str:
     prefix, _, rest = text.partition(":")
     meant = _PYMAVLINK_PREFIXES.get(prefix.lower())
     if meant is not None and rest:
-        return f"missing '://' (pymavlink style); write {meant}://{rest}"
+        return (
+            f"pymavlink style without HOST:PORT; expected {prefix}:HOST:PORT or {meant}://HOST:PORT"
+        )
     if re.match(r"^[A-Za-z0-9._\-]+:\d+$", text):
         return (
             f"missing the scheme; write udpin://{text} to listen (the autopilot talks first) "

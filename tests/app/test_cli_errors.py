@@ -64,9 +64,7 @@ BAD_CONNECT = {
     "tcp, tcpout, tcpin, serial (e.g. udpin://0.0.0.0:14540",
     "127.0.0.1:14540": "missing the scheme; write udpin://127.0.0.1:14540 to listen (the "
     "autopilot talks first) or udpout://127.0.0.1:14540 to send",
-    "udpin:0.0.0.0:14540": "missing '://' (pymavlink style); write udpin://0.0.0.0:14540",
-    # pymavlink's (MAVProxy's, ArduPilot's docs') spelling of a TCP client
-    "tcp:127.0.0.1:5760": "missing '://' (pymavlink style); write tcpout://127.0.0.1:5760",
+    "tcp:127.0.0.1": "pymavlink style without HOST:PORT; expected tcp:HOST:PORT",
     "udp://:14540": "plain udp:// is deprecated and ambiguous; write udpin://0.0.0.0:PORT",
     "udpin://0.0.0.0": "expected udpin://HOST:PORT, got no ':PORT'",
     "udpout://127.0.0.1:70000": "port 70000 outside 1..65535",

@@ -53,14 +53,31 @@ def test_good_urls(url: str, mavsdk: str, pymavlink: tuple[str, int], listens: b
 
 
 @pytest.mark.parametrize(
+    ("url", "mavsdk"),
+    [
+        # As ArduPilot's SITL prints it and MAVProxy takes it (issue 16: a traceback once).
+        ("tcp:127.0.0.1:5760", "tcpout://127.0.0.1:5760"),
+        ("tcpin:0.0.0.0:5760", "tcpin://0.0.0.0:5760"),
+        ("udpin:0.0.0.0:14540", "udpin://0.0.0.0:14540"),
+        ("udp:0.0.0.0:14550", "udpin://0.0.0.0:14550"),  # pymavlink's udp: listens
+        ("udpout:10.0.0.2:14550", "udpout://10.0.0.2:14550"),
+        ("TCP:sitl.local:5760", "tcpout://sitl.local:5760"),
+    ],
+)
+def test_pymavlink_spellings_mean_what_pymavlink_means(url: str, mavsdk: str) -> None:
+    parsed = parse_url(url)
+    assert parsed.mavsdk == mavsdk
+    assert parse_url(parsed.mavsdk) == parsed
+
+
+@pytest.mark.parametrize(
     ("url", "says"),
     [
         ("", "expected scheme://address with scheme udpin, udpout, tcp, tcpout, tcpin, serial"),
         ("udp://:14540", "deprecated"),
-        ("udpin:0.0.0.0:14540", "pymavlink style); write udpin://0.0.0.0:14540"),
-        ("tcp:127.0.0.1:5760", "pymavlink style); write tcpout://127.0.0.1:5760"),
-        ("udp:0.0.0.0:14550", "pymavlink style); write udpin://0.0.0.0:14550"),
         ("localhost:14540", "write udpin://localhost:14540 to listen"),
+        ("tcp:127.0.0.1", "expected tcp:HOST:PORT or tcpout://HOST:PORT"),
+        ("tcp:/dev/ttyACM0", "expected tcp:HOST:PORT"),
         ("/dev/ttyACM0", "write serial:///dev/ttyACM0 for a serial port"),
         ("http://host:80", "unknown scheme 'http'"),
         ("udpin://0.0.0.0", "no ':PORT'"),
