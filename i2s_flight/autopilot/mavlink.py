@@ -59,6 +59,7 @@ from i2s_flight.autopilot.base import (
     wait_for_state,
 )
 from i2s_flight.autopilot.mavlink_checks import MessageGate
+from i2s_flight.autopilot.mavlink_tcp import TcpClosed
 from i2s_flight.autopilot.signing import RefusalLog, SignedLink, SigningKey
 from i2s_flight.autopilot.url import ConnectionUrl, parse_url
 from i2s_flight.frame_clock import TickClock, WallClock
@@ -295,6 +296,7 @@ class MavlinkAutopilot:
         self._home_local: np.ndarray | None = None
         self._sys_status: tuple[int, int, int] | None = None  # present, enabled, health
         self._last_home_request = -math.inf
+        self._tcp_closed: TcpClosed | None = None  # a TCP link's one "closed" line
         self._gate = MessageGate()  # NaN/inf/out-of-range telemetry is refused and logged
 
     # --- link -----------------------------------------------------------------------
@@ -372,6 +374,8 @@ class MavlinkAutopilot:
                     log.info("autopilot: %s refused (%s); retrying until the timeout", self.url, e)
                     said = True
                 time.sleep(0.5)
+        if retry:
+            self._tcp_closed = TcpClosed(conn, str(self.url))
         # MAVLink 2 from the first byte, without touching pymavlink's process-wide dialect.
         conn.mav = mavlink2.MAVLink(conn, srcSystem=self._source[0], srcComponent=self._source[1])
         conn.mav.robust_parsing = True
@@ -405,7 +409,8 @@ class MavlinkAutopilot:
             except (OSError, ValueError) as e:
                 if self._stop.is_set():
                     break
-                log.warning("mavlink receive on %s: %s", self.url, e)
+                if self._tcp_closed is None or not self._tcp_closed.said:
+                    log.warning("mavlink receive on %s: %s", self.url, e)
                 time.sleep(0.1)
                 continue
             if self._rx_signing is not None:
