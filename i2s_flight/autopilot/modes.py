@@ -2,12 +2,15 @@
 
 Names follow the autopilot (and MAVSDK's ``FlightMode`` for PX4): PX4 AUTO.LOITER is
 ``HOLD``, AUTO.RTL is ``RTL``; ArduCopter keeps its own names (``GUIDED``, ``LOITER``).
-Sources: PX4 ``src/modules/commander/px4_custom_mode.h``; ArduCopter ``mode.h``.
+Sources: PX4 ``src/modules/commander/px4_custom_mode.h``; ArduCopter: pymavlink's
+``COPTER_MODE`` enum.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+
+from pymavlink.dialects.v20 import ardupilotmega as _ardupilotmega
 
 PX4_MAIN_AUTO = 4
 PX4_MAIN: Mapping[int, str] = {
@@ -39,32 +42,12 @@ PX4_SET_MODE: Mapping[str, tuple[int, int]] = {
     "POSCTL": (3, 0),
 }
 
+# ArduCopter's modes from pymavlink's generated dialect (COPTER_MODE, from ArduPilot's own
+# XML), not a hand copy: the copy lacked TURTLE (28), which a real ArduCopter reports.
 ARDUCOPTER: Mapping[int, str] = {
-    0: "STABILIZE",
-    1: "ACRO",
-    2: "ALT_HOLD",
-    3: "AUTO",
-    4: "GUIDED",
-    5: "LOITER",
-    6: "RTL",
-    7: "CIRCLE",
-    9: "LAND",
-    11: "DRIFT",
-    13: "SPORT",
-    14: "FLIP",
-    15: "AUTOTUNE",
-    16: "POSHOLD",
-    17: "BRAKE",
-    18: "THROW",
-    19: "AVOID_ADSB",
-    20: "GUIDED_NOGPS",
-    21: "SMART_RTL",
-    22: "FLOWHOLD",
-    23: "FOLLOW",
-    24: "ZIGZAG",
-    25: "SYSTEMID",
-    26: "AUTOROTATE",
-    27: "AUTO_RTL",
+    number: entry.name.removeprefix("COPTER_MODE_")
+    for number, entry in _ardupilotmega.enums["COPTER_MODE"].items()
+    if entry.name != "COPTER_MODE_ENUM_END"
 }
 ARDUCOPTER_NUMBER: Mapping[str, int] = {v: k for k, v in ARDUCOPTER.items()}
 
