@@ -49,6 +49,7 @@ from sitl.params import (
     OBL_ACT_TERMINATE,
     ParamStore,
 )
+from sitl.realism import PREARM_TEXTS, Realism
 from sitl.vehicle import ControlTarget, VehicleState
 
 
@@ -129,6 +130,8 @@ class FlightProfile:
     disarm_at_touchdown_in: frozenset[NavMode]
     reject: CommandResult  # a refused mode change or takeoff
     deny: CommandResult  # a refused arm or disarm
+    prearm_refusal: CommandResult  # ARM before the pre-arm checks pass (sitl/realism.py)
+    no_arm_text: str  # the STATUSTEXT when arming in a mode that refuses it
 
 
 PROFILES: Mapping[str, FlightProfile] = {
@@ -149,6 +152,8 @@ PROFILES: Mapping[str, FlightProfile] = {
         disarm_at_touchdown_in=frozenset(),
         reject=CommandResult.TEMPORARILY_REJECTED,
         deny=CommandResult.DENIED,
+        prearm_refusal=CommandResult.TEMPORARILY_REJECTED,
+        no_arm_text="Arming denied: not possible in {mode}",
     ),
     "ardupilot": FlightProfile(
         name="ardupilot",
@@ -167,6 +172,8 @@ PROFILES: Mapping[str, FlightProfile] = {
         disarm_at_touchdown_in=frozenset({NavMode.LAND, NavMode.RTL}),
         reject=CommandResult.FAILED,
         deny=CommandResult.FAILED,
+        prearm_refusal=CommandResult.FAILED,
+        no_arm_text="Arm: {mode} mode not armable",
     ),
 }
 
@@ -254,6 +261,7 @@ class Commander:
         home_p_ned_m: np.ndarray,
         home_yaw_rad: float,
         autopilot: str = "px4",
+        realism: Realism | None = None,
     ) -> None:
         if autopilot not in PROFILES:
             raise ValueError(
@@ -262,6 +270,7 @@ class Commander:
         self.params = params
         self.profile = PROFILES[autopilot]
         self.autopilot = autopilot
+        self.realism = realism or Realism()  # ideal unless the simulator says otherwise
         self.home_p_ned_m = np.asarray(home_p_ned_m, dtype=np.float64).reshape(3).copy()
         self.home_yaw_rad = float(home_yaw_rad)
         self.status_texts: deque[tuple[Severity, str]] = deque(maxlen=64)
@@ -291,6 +300,10 @@ class Commander:
         self._mode_t_s = t_s
         self._guided_expired = False
         self.mode_log.append(ModeChange(t_s, self.mode, "boot"))
+
+    def prearm_passed(self, t_s: float) -> bool:
+        """The estimator has aligned (sim time since boot, :mod:`sitl.realism`)."""
+        return t_s >= self.realism.prearm_s
 
     # --- what a ground station sees -------------------------------------------------
     @property
@@ -328,11 +341,15 @@ class Commander:
             self._say(Severity.CRITICAL, "Arming denied: vehicle crashed (reset the simulation)")
             return self.profile.deny
         if not force:
+            if not self.prearm_passed(t_s):
+                for text in PREARM_TEXTS[self.autopilot]:
+                    self._say(Severity.CRITICAL, text)
+                return self.profile.prearm_refusal
             if not self.landed:
                 self._say(Severity.CRITICAL, "Arming denied: vehicle not landed")
                 return self.profile.deny
             if self.mode in self.profile.no_arm_modes:
-                self._say(Severity.CRITICAL, f"Arming denied: not possible in {self.mode.name}")
+                self._say(Severity.CRITICAL, self.profile.no_arm_text.format(mode=self.mode.name))
                 return self.profile.deny
             if (
                 self.mode is NavMode.OFFBOARD

@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import common as _common
 
 from i2s_flight.autopilot.signing import (
     Refusal,
@@ -55,6 +56,7 @@ from i2s_flight.autopilot.signing import (
 from sitl.commander import Commander, CommandResult, NavMode, Severity
 from sitl.dialects import CUSTOM_MODE_ENABLED, SAFETY_ARMED, Dialect, SetpointFrame, dialect_for
 from sitl.params import ParamStore
+from sitl.realism import HomeDrift
 from sitl.vehicle import ControlTarget, VehicleState
 
 log = logging.getLogger(__name__)
@@ -132,6 +134,20 @@ GCS_RATES_HZ: Mapping[str, float] = {
     "BATTERY_STATUS": 0.5,
     "SYSTEM_TIME": 1.0,
     "VFR_HUD": 4.0,
+}
+
+
+# ArduCopter's REQUEST_DATA_STREAM groups, for the messages the shim has (MAV_DATA_STREAM).
+_GROUPS: Mapping[int, tuple[str, ...]] = {
+    _common.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE"),
+    _common.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),
+    _common.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    _common.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
+    _common.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS", "SYSTEM_TIME"),
+}
+DATA_STREAM_GROUPS: Mapping[int, tuple[str, ...]] = {
+    _common.MAV_DATA_STREAM_ALL: tuple(name for names in _GROUPS.values() for name in names),
+    **_GROUPS,
 }
 
 
@@ -279,6 +295,7 @@ class MavlinkEndpoint:
         self.dialect = dialect_for(autopilot)
         self.sysid, self.compid = sysid, compid
         self.geo = geo or GeoRef()
+        self.home_drift = HomeDrift(commander.realism)
         self.stats: Counter[str] = Counter()
         self._closed = False
         self.links: list[_Link] = []
@@ -338,9 +355,10 @@ class MavlinkEndpoint:
             for name in set(API_RATES_HZ) | set(GCS_RATES_HZ)
         }
         self._id_to_name = {i: name for name, i in self._name_to_id.items()}
+        quiet = commander.realism.streams_only_when_asked  # ArduCopter: nothing unasked
         for link in self.links:
             for name, hz in self._defaults_hz[link.name].items():
-                link.intervals_s[self._name_to_id[name]] = 1.0 / hz
+                link.intervals_s[self._name_to_id[name]] = math.inf if quiet else 1.0 / hz
         self._handlers: dict[str, Callable[[_Link, Addr, Any], None]] = {
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
@@ -351,6 +369,7 @@ class MavlinkEndpoint:
             "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local_ned,
             "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
             "PING": self._on_ping,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
             "MISSION_CLEAR_ALL": self._on_mission_clear_all,
             "MISSION_COUNT": self._on_mission_count,
@@ -619,7 +638,20 @@ class MavlinkEndpoint:
             if t + 1e-9 < due:
                 continue
             link.next_t_s[msg_id] = t + interval if t - due > interval else due + interval
+            if msg_id in self._withheld():
+                continue
             self._send(link, self._builders[msg_id]())
+
+    def _withheld(self) -> frozenset[int]:
+        """ArduCopter sends no position until its EKF has aligned (about 41 s after a cold
+        boot on the real one; sitl/realism.py): the streams leave them out until then.
+        (Deterministic lockstep's per-frame sync still sends them: it is the clock.)"""
+        if self.dialect.name != "ardupilot" or self.commander.prearm_passed(self._t_s):
+            return frozenset()
+        m = self._m
+        return frozenset(
+            {m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT}
+        )
 
     def _flush_status_texts(self) -> None:
         q = self.commander.status_texts
@@ -682,8 +714,10 @@ class MavlinkEndpoint:
         return int(max(0.0, 100.0 - 100.0 * self._armed_time_s / 1200.0))
 
     def _sys_status(self) -> Any:
-        health = SENSORS_PRESENT | (0 if self.commander.crashed else SENSOR_PREARM_CHECK)
-        present = SENSORS_PRESENT | SENSOR_PREARM_CHECK
+        ready = not self.commander.crashed and self.commander.prearm_passed(self._t_s)
+        health = SENSORS_PRESENT | (SENSOR_PREARM_CHECK if ready else 0)
+        # PX4 reports its pre-arm check only in ``health``; ArduPilot in all three masks.
+        present = SENSORS_PRESENT | (SENSOR_PREARM_CHECK if self.dialect.name == "ardupilot" else 0)
         return self.mav.sys_status_encode(
             present, present, health, 200, 16200, -1, self._battery_remaining(), 0, 0, 0, 0, 0, 0
         )
@@ -783,7 +817,11 @@ class MavlinkEndpoint:
         )
 
     def _home_position(self) -> Any:
-        home = self.commander.home_p_ned_m
+        # PX4 moves the home it reports after take-off (sitl/realism.py, COM_HOME_EN); the
+        # commander keeps its own for RTL and take-off.
+        cmd = self.commander
+        home = cmd.home_p_ned_m.copy()
+        home[2] += self.home_drift.update(self._t_s, cmd.t_armed_s, cmd.armed and not cmd.landed)
         lat, lon, alt = self.geo.to_global(home)
         h = 0.5 * self.commander.home_yaw_rad
         return self.mav.home_position_encode(
@@ -881,6 +919,21 @@ class MavlinkEndpoint:
                 False,
             )
             self._ack(cmd, result)
+
+    def _on_request_data_stream(self, link: _Link, addr: Addr, m: Any) -> None:
+        """ArduPilot's stream groups (GCS_MAVLink): ``req_stream_id`` 0 is every group,
+        at ``req_message_rate`` Hz (0 or ``start_stop`` 0: off). PX4 ignores it."""
+        if self.dialect.name != "ardupilot" or not self._for_us(m):
+            return
+        names = DATA_STREAM_GROUPS.get(int(m.req_stream_id))
+        if names is None:
+            return
+        rate_hz = float(m.req_message_rate)
+        on = bool(m.start_stop) and rate_hz > 0
+        for name in names:
+            msg_id = self._name_to_id[name]
+            link.intervals_s[msg_id] = 1.0 / rate_hz if on else math.inf
+            link.next_t_s[msg_id] = self._t_s
 
     def _on_ping(self, link: _Link, addr: Addr, m: Any) -> None:
         if m.target_system != 0 or m.target_component != 0:

@@ -41,6 +41,7 @@ from sitl.commander import Commander
 from sitl.judge import EpisodeResult, Judge, Outcome
 from sitl.mavlink_px4 import MavlinkEndpoint, MavlinkPorts
 from sitl.params import ParamStore
+from sitl.realism import Realism
 from sitl.vehicle import ControlTarget, QuadParams, Quadrotor, VehicleState
 from sitl.world import World, build_world
 
@@ -76,6 +77,10 @@ class SimConfig:
     # and MAVLink only, as a real vehicle gives (for learned foresights; the oracle
     # then has nothing to render with).
     privileged: bool = True
+    # Strict by default: a pre-arm phase, PX4's moving home (sitl/realism.py), as the real
+    # autopilots did (issue 16). ``ideal``: none of it, for tests that need an exact vehicle.
+    ideal: bool = False
+    prearm_s: float | None = None  # None: drawn from the seed for the dialect
 
     def __post_init__(self) -> None:
         if self.autopilot not in ("px4", "ardupilot"):
@@ -121,6 +126,7 @@ class Simulator:
                 np.asarray(self.world.spawn_p_ned_m, dtype=float),
                 self.world.spawn_yaw_rad,
                 cfg.autopilot,
+                Realism.for_sim(cfg.autopilot, cfg.seed, ideal=cfg.ideal, prearm_s=cfg.prearm_s),
             )
             self.ports = MavlinkPorts.for_instance(cfg.instance)
             self.endpoint = MavlinkEndpoint(self.commander, self.params, self.ports, cfg.autopilot)

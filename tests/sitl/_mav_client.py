@@ -28,6 +28,9 @@ PX4_LOITER = (4, 3)
 
 
 def make_sim(instance: int, autopilot: str = "px4", speed: float = 4.0, **kw: Any) -> Simulator:
+    """The shim for a protocol test: ideal (no pre-arm phase, no moving home) unless the
+    test asks for the strict one; tests/autopilot/test_strict_shim.py flies that."""
+    kw.setdefault("ideal", True)
     return Simulator(
         SimConfig(
             world="plain",

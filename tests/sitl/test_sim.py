@@ -29,6 +29,7 @@ from sitl.vehicle import ControlTarget
 def _sim(**kw: object) -> Simulator:
     kw.setdefault("zenoh_endpoint", None)
     kw.setdefault("camera", None)
+    kw.setdefault("ideal", True)  # scripted flights arm at t = 0
     return Simulator(SimConfig(**kw))  # type: ignore[arg-type]
 
 
