@@ -31,6 +31,10 @@ class Registry(Generic[T]):
             ) from None
         return factory(**kwargs)
 
+    def factory(self, name: str) -> Callable[..., T] | None:
+        """What ``name`` builds (a class, for most registries), to read its attributes."""
+        return self._factories.get(name)
+
     def names(self) -> list[str]:
         return sorted(self._factories)
 

@@ -43,6 +43,7 @@ def lift_twist(T_base_cam: np.ndarray, speed_m_s: float) -> Twist:
 @SKILLS.register("grasp")
 class Grasp:
     name = "grasp"
+    uses_camera = True  # the app opens the mission's camera only for such skills
 
     def __init__(self, step: GraspStep) -> None:
         self.step = step

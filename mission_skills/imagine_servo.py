@@ -48,6 +48,7 @@ MAX_CONTROLLER_FAULTS = 5
 @SKILLS.register("imagine_servo")
 class ImagineServo:
     name = "imagine_servo"
+    uses_camera = True  # the app opens the mission's camera only for such skills
 
     def __init__(self, step: schema.ImagineServo) -> None:
         self.step = step

@@ -54,6 +54,7 @@ def _generator(seed: int) -> Any:
 @SKILLS.register("pose_diffusion")
 class PoseDiffusionSkill:
     name = "pose_diffusion"
+    uses_camera = True  # the app opens the mission's camera only for such skills
 
     def __init__(self, step: schema.PoseDiffusion) -> None:
         self.step = step

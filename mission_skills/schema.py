@@ -169,6 +169,10 @@ class VehicleConfig(_Model):
     autopilot: Name = "mavlink"
     """Autopilot backend by registry name (``mavlink`` = pymavlink, ``mavsdk``)."""
     connect_timeout_s: PosFloat = 30.0
+    """The wait for the autopilot's first HEARTBEAT."""
+    ready_timeout_s: PosFloat = 90.0
+    """Then the wait for a position, home and healthy sensors: a cold ArduCopter sends its
+    first LOCAL_POSITION_NED about 41 s after boot."""
     signing: SigningConfig | None = None
     """MAVLink 2 signing (``autopilot: mavlink`` only): ``{key_file: PATH}`` or
     ``{key_env: NAME}``; the embedded SITL gets the same key."""

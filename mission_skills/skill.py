@@ -238,3 +238,11 @@ class Skill(Protocol):
 
 
 SKILLS: Registry[Skill] = Registry("skill")
+
+
+def skill_uses_camera(name: str) -> bool:
+    """Whether the skill ``name`` reads the camera (its class sets ``uses_camera = True``).
+
+    A mission of take-off, goto and land must fly on a vehicle whose camera stream is not
+    running: the app opens a camera only for missions with such a skill (issue 16 #10)."""
+    return bool(getattr(SKILLS.factory(name), "uses_camera", False))

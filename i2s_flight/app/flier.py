@@ -137,6 +137,50 @@ def needs_privileged(mission: AnyMission, opts: FlyOptions) -> bool:
     return name == "oracle" or (name == "final-image" and "image" not in options)
 
 
+def uses_camera(mission: AnyMission) -> bool:
+    """Whether any step's skill reads the camera; missions without one open no camera."""
+    from i2s_flight.app import runner  # noqa: F401  (registers the skills)
+    from mission_skills.skill import skill_uses_camera
+
+    return any(skill_uses_camera(step.skill) for step in mission.steps)
+
+
+#: A camera mission refuses to arm when its camera has sent nothing for this long.
+FIRST_FRAME_TIMEOUT_S = 10.0
+
+
+async def first_frame(camera: Any, what: str, timeout_s: float = FIRST_FRAME_TIMEOUT_S) -> None:
+    """Wait for the camera's first frame, before anything arms; RuntimeError if none comes.
+
+    Without it a camera mission armed and took off, then failed in the air on a stale
+    camera (issue 16 #10). Polls without taking the frame: the skills' frame order stays."""
+    import asyncio
+
+    deadline = time.monotonic() + timeout_s
+    while camera.latest_nowait() is None:
+        if time.monotonic() >= deadline:
+            raise RuntimeError(
+                f"camera {what}: no frame within {timeout_s:g} s; not arming (the mission's "
+                f"skills need the camera: is its stream running?)"
+            )
+        await asyncio.sleep(0.05)
+
+
+def check_privileged_needs_sim(mission: AnyMission, opts: FlyOptions, simulated: bool) -> None:
+    """A privileged foresight (the oracle, ``final-image`` without an image) reads the
+    simulator's world: on a real vehicle the mission is invalid, refused before anything is
+    sent (issue 16 #11: it was refused after connecting, exit 1)."""
+    if simulated or not needs_privileged(mission, opts):
+        return
+    fs = mission.foresight
+    name = opts.foresight or (fs.backend if fs else "")
+    where = "--foresight" if opts.foresight else "foresight.backend"
+    raise ValueError(
+        f"{where}: {name!r} is privileged (it reads the simulator's world) and this mission "
+        f"connects to a real vehicle; use a learned foresight (warp, ip2p) or remote"
+    )
+
+
 def foresight_timeout_s(mission: AnyMission) -> float:
     """``foresight.options.timeout_s``: the longest one subgoal may take to imagine; longer
     and the skill aborts (hold, land). Default 30 s."""

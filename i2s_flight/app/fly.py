@@ -38,10 +38,13 @@ from i2s_flight.app.flier import (
     FlyOptions,
     LiveDisplay,
     Progress,
+    check_privileged_needs_sim,
     check_servo_names,
+    first_frame,
     foresight_timeout_s,
     invalid,
     needs_privileged,
+    uses_camera,
 )
 from mission_skills.schema import (
     GOAL_WORLDS,
@@ -94,6 +97,7 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
         _check_names(mission, opts)
         signing = _check_signing(mission, opts)
         _check_deterministic(mission, opts, connection)
+        check_privileged_needs_sim(mission, opts, simulated=connection == SITL_CONNECTION)
     except (KeyError, ValueError) as e:
         return invalid(console, e)
 
@@ -322,7 +326,7 @@ async def _fly_async(
     try:
         # 3. Connect: every wait has a timeout.
         await ap.connect(timeout_s=mission.vehicle.connect_timeout_s)
-        await ap.wait_ready(timeout_s=mission.vehicle.connect_timeout_s)
+        await ap.wait_ready(timeout_s=mission.vehicle.ready_timeout_s)
         flightlog.event(
             "connected",
             url=url,
@@ -334,15 +338,22 @@ async def _fly_async(
             if sitl is not None
             else mission.camera.options.get("endpoint", "tcp/127.0.0.1:7447")
         )
-        # Zenoh's calls block (opening a session, a world query of up to 5 s): in threads.
-        session = await asyncio.to_thread(open_session, ZenohSettings.client(endpoint))
+        # Only a mission whose skills read the camera opens one (and the Zenoh link, unless
+        # its foresight talks over it): a take-off-goto-land mission flies on a vehicle
+        # whose camera stream is down (issue 16 #10).
+        with_camera = uses_camera(mission)
+        if with_camera or mission.foresight is not None or opts.foresight is not None:
+            # Zenoh's calls block (opening a session, a world query of up to 5 s): in threads.
+            session = await asyncio.to_thread(open_session, ZenohSettings.client(endpoint))
         env = FlightEnv(
             session=session,
             simulated=sitl is not None,
             lockstep=sitl is not None and sitl.options.lockstep,
         )
-        camera = await asyncio.to_thread(build_camera, mission, env)  # imports its backend
-        await camera.start()
+        if with_camera:
+            camera = await asyncio.to_thread(build_camera, mission, env)  # imports its backend
+            await camera.start()
+            await first_frame(camera, mission.camera.backend)
         foresight = await asyncio.to_thread(build_foresight, mission, env, opts.foresight)
         if foresight is not None:
             await warm_up(foresight)  # weights load on the ground, not in the first subgoal

@@ -13,7 +13,9 @@ Every wait for the vehicle has a wall-clock timeout and ends in a typed error:
 
 from __future__ import annotations
 
+import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
@@ -196,6 +198,35 @@ async def wait_for_state(
         if clock.now_s() >= deadline:
             raise StateTimeout(what, timeout_s, t)
         await clock.tick(poll_s)
+
+
+#: While waiting for readiness, what is still missing is logged this often (wall s).
+READY_PROGRESS_S = 5.0
+
+
+def ready_check(
+    reasons: Callable[[], list[str]], timeout_s: float, logger: logging.Logger
+) -> Callable[[Telemetry], bool]:
+    """A ``wait_for_state`` predicate for ``wait_ready`` that says what is missing every
+    :data:`READY_PROGRESS_S`: a cold ArduCopter sends no LOCAL_POSITION_NED for about 41 s
+    after boot (issue 16 #5), and a silent wait looks like a hang."""
+    t0 = time.monotonic()
+    next_say = [t0 + READY_PROGRESS_S]
+
+    def ready(_: Telemetry) -> bool:
+        missing = reasons()
+        now = time.monotonic()
+        if missing and now >= next_say[0]:
+            next_say[0] = now + READY_PROGRESS_S
+            logger.info(
+                "autopilot not ready after %d s (waiting up to %g s): %s",
+                int(now - t0),
+                timeout_s,
+                "; ".join(missing),
+            )
+        return not missing
+
+    return ready
 
 
 def check_command(cmd: BodyVelocityCommand) -> None:

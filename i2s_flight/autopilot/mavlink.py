@@ -56,11 +56,13 @@ from i2s_flight.autopilot.base import (
     Telemetry,
     at_takeoff_height,
     check_command,
+    ready_check,
     wait_for_state,
 )
 from i2s_flight.autopilot.mavlink_checks import MessageGate
 from i2s_flight.autopilot.mavlink_tcp import TcpClosed
-from i2s_flight.autopilot.signing import RefusalLog, SignedLink, SigningKey
+from i2s_flight.autopilot.origin import PositionOrigin
+from i2s_flight.autopilot.signing import RefusalLog, SignedLink, SigningKey, signing_hint
 from i2s_flight.autopilot.url import ConnectionUrl, parse_url
 from i2s_flight.frame_clock import TickClock, WallClock
 from i2s_flight.types import BodyVelocityCommand
@@ -73,6 +75,7 @@ PROOF_OF_LIFE_S = 0.3  # stream this long before asking for offboard
 PROOF_OF_LIFE_RATE_HZ = 20.0
 MODE_CONFIRM_S = 2.5  # a HEARTBEAT comes at 1 Hz (wall clock): allow two and a half
 HOME_REQUEST_PERIOD_S = 2.0
+ARM_RETRY_S = 0.5  # between ARMs while the pre-arm checks still fail
 DEFAULT_ARDUPILOT_TAKEOFF_ALT_M = 2.5  # ArduCopter has no parameter for a GUIDED takeoff height
 _PX4_INT_TYPES = (
     m2.MAV_PARAM_TYPE_UINT8,
@@ -90,8 +93,10 @@ _READY_SENSORS = {
     m2.MAV_SYS_STATUS_SENSOR_GPS: "gps",
     m2.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW: "optical flow",
     m2.MAV_SYS_STATUS_SENSOR_VISION_POSITION: "vision position",
-    m2.MAV_SYS_STATUS_PREARM_CHECK: "pre-arm check",
 }
+# Not the pre-arm check: PX4 reports it only in ``health`` and both fail it for seconds
+# after a cold boot (issue 16 #2); ``arm`` asks again while the answer is "not yet", on
+# the flight's clock (in deterministic lockstep, sim time moves only once the flight runs).
 
 
 # What the reader hands to the loop; PX4 at 4x sim speed sends ~1000 messages a second.
@@ -126,6 +131,12 @@ class Dialect:
     takeoff_alt_param: str | None  # PX4: the climb target is a parameter
     takeoff_mode: str | None  # ArduPilot: takeoff only in GUIDED
     message_rates_hz: Mapping[int, float]  # SET_MESSAGE_INTERVAL at connect
+    # Arming: the mode to be in first (ArduCopter refuses to arm in LAND, where every
+    # mission ends: "Arm: LAND mode not armable"), the modes that must be left first
+    # (PX4 refuses LAND and RTL), and the answers that mean "not yet" (pre-arm checks).
+    arm_mode: str | None
+    not_armable: frozenset[str]
+    arm_not_yet: frozenset[int]
 
     def set_mode_params(self, mode: str) -> tuple[int, int]:
         try:
@@ -147,6 +158,10 @@ PX4 = Dialect(
     set_mode=modes.PX4_SET_MODE,
     takeoff_alt_param="MIS_TAKEOFF_ALT",
     takeoff_mode=None,
+    arm_mode=None,
+    not_armable=frozenset({"LAND", "RTL"}),
+    # "Arming denied: Resolve system health failures first" for ~4.3 s after a cold boot.
+    arm_not_yet=frozenset({m2.MAV_RESULT_TEMPORARILY_REJECTED}),
     # PX4 streams the rest by default on the onboard link; MAVSDK asks for this one too.
     message_rates_hz={m2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0},
 )
@@ -161,6 +176,10 @@ ARDUPILOT = Dialect(
     set_mode={name: (number, 0) for name, number in modes.ARDUCOPTER_NUMBER.items()},
     takeoff_alt_param=None,
     takeoff_mode="GUIDED",
+    arm_mode="GUIDED",
+    not_armable=frozenset(),
+    # ArduCopter answers FAILED with "PreArm: ..."/"Arm: ..." texts until its checks pass.
+    arm_not_yet=frozenset({m2.MAV_RESULT_FAILED, m2.MAV_RESULT_TEMPORARILY_REJECTED}),
     message_rates_hz={
         m2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
         m2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 30.0,
@@ -294,8 +313,11 @@ class MavlinkAutopilot:
         self._last_heartbeat = -math.inf
         self._last_position = -math.inf
         self._home_local: np.ndarray | None = None
+        self._origin = PositionOrigin()  # home x/y, the ground's z (not home's: it moves)
         self._sys_status: tuple[int, int, int] | None = None  # present, enabled, health
         self._last_home_request = -math.inf
+        self._last_text = ""  # the autopilot's last STATUSTEXT, for a refusal's reason
+        self._autopilot_signs = False  # its HEARTBEATs come signed
         self._tcp_closed: TcpClosed | None = None  # a TCP link's one "closed" line
         self._gate = MessageGate()  # NaN/inf/out-of-range telemetry is refused and logged
 
@@ -338,7 +360,9 @@ class MavlinkAutopilot:
             await asyncio.wait_for(self._heard.wait(), timeout_s)
         except TimeoutError:
             await self.close()
-            raise ConnectionTimeout(str(self.url), timeout_s) from None
+            raise ConnectionTimeout(
+                str(self.url), timeout_s, signing_hint(self.signing_refused)
+            ) from None
         assert self.dialect is not None
         log.info(
             "connected to %s: system %d component %d, %s dialect",
@@ -470,6 +494,7 @@ class MavlinkAutopilot:
             self._v_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
             self._stamp_s = msg.time_boot_ms / 1000.0
             self._last_position = now
+            self._origin.ground(self._p_local, self._on_ground_disarmed())
         elif kind == "ATTITUDE_QUATERNION":
             self._q = np.array([msg.q1, msg.q2, msg.q3, msg.q4], dtype=float)
             self._yaw = _yaw_from_q(self._q)
@@ -488,6 +513,7 @@ class MavlinkAutopilot:
             )
         elif kind == "HOME_POSITION":
             self._home_local = np.array([msg.x, msg.y, msg.z], dtype=float)
+            self._origin.home(self._home_local)
         elif kind == "COMMAND_ACK":
             if getattr(msg, "target_system", 0) in (0, self._source[0]):
                 fut = self._acks.get(msg.command)
@@ -502,11 +528,15 @@ class MavlinkAutopilot:
             if waiter is not None and not waiter.done():
                 waiter.set_result(msg)
         elif kind == "STATUSTEXT":
+            self._last_text = str(msg.text)
             log.info("autopilot: %s", msg.text)
 
     def _on_heartbeat(self, msg: Any, src: tuple[int, int]) -> None:
         if msg.type == m2.MAV_TYPE_GCS or msg.autopilot == m2.MAV_AUTOPILOT_INVALID:
             return  # another ground station, a camera, ourselves
+        buf = msg.get_msgbuf()
+        # MAVLink 2's incompat_flags bit 0: the autopilot signs (we may send unsigned).
+        self._autopilot_signs = len(buf) > 2 and buf[0] == 0xFD and bool(buf[2] & 0x01)
         if not self._heard.is_set():
             if self._target[0] not in (0, src[0]):
                 return
@@ -533,8 +563,11 @@ class MavlinkAutopilot:
         self._armed = bool(msg.base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED)
         self._mode = self.dialect.mode_name(msg.custom_mode)
 
+    def _on_ground_disarmed(self) -> bool:
+        return not self._armed and self._landed_state == LANDED_ON_GROUND
+
     def telemetry(self) -> Telemetry:
-        p = self._p_local if self._home_local is None else self._p_local - self._home_local
+        p = self._origin.relative(self._p_local)
         offboard_mode = self.dialect.offboard_mode if self.dialect else None
         return Telemetry(
             stamp_s=self._stamp_s,
@@ -659,9 +692,7 @@ class MavlinkAutopilot:
     async def wait_ready(self, timeout_s: float = 20.0) -> None:
         self._require("wait_ready")
 
-        def ready(_: Telemetry) -> bool:
-            return not self._not_ready_reasons()
-
+        ready = ready_check(self._not_ready_reasons, timeout_s, log)
         try:
             await wait_for_state(
                 self.telemetry, ready, what="ready", timeout_s=timeout_s, clock=self.clock
@@ -675,6 +706,13 @@ class MavlinkAutopilot:
             reasons.append("no LOCAL_POSITION_NED in the last second")
         if self._home_local is None:
             reasons.append("no HOME_POSITION yet")
+            if self._autopilot_signs and self._signing_key is None:
+                # It answers nothing we ask (home, stream rates) when it refuses unsigned
+                # input: say so, not only "no HOME_POSITION" (issue 16 #9).
+                reasons.append(
+                    "the autopilot signs its messages and this app sends unsigned ones: if it "
+                    "refuses unsigned input, give vehicle.signing its key"
+                )
         if self._sys_status is None:
             reasons.append("no SYS_STATUS yet")
         else:
@@ -684,11 +722,19 @@ class MavlinkAutopilot:
         return reasons
 
     async def arm(self, timeout_s: float = 5.0) -> None:
-        self._require("arm")
+        """Arm as a ground station does: first the mode to arm in (ArduPilot: GUIDED; PX4:
+        out of LAND/RTL), then ARM, asked again while the answer is "not yet" (pre-arm
+        checks still failing after a cold boot) until ``timeout_s``; the autopilot's own
+        last text says why it refused."""
+        dialect = self._require("arm")
         deadline = _Deadline(timeout_s)
         if self._armed:
             return
-        await self._command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
+        if dialect.arm_mode is not None and self._mode != dialect.arm_mode:
+            await self._set_mode(dialect.arm_mode, deadline)
+        elif self._mode in dialect.not_armable:
+            await self._set_mode(dialect.hold_mode, deadline)
+        await self._arm_until_accepted(dialect, deadline, timeout_s)
         await wait_for_state(
             self.telemetry,
             lambda t: t.armed,
@@ -696,6 +742,29 @@ class MavlinkAutopilot:
             timeout_s=deadline.left(),
             clock=self.clock,
         )
+
+    async def _arm_until_accepted(
+        self, dialect: Dialect, deadline: _Deadline, timeout_s: float
+    ) -> None:
+        said = False
+        while True:
+            try:
+                await self._command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
+                return
+            except CommandDenied as e:
+                why = self._last_text
+                not_yet = e.result in {_result_name(r) for r in dialect.arm_not_yet}
+                if not not_yet or deadline.left() <= ARM_RETRY_S:
+                    raise CommandDenied(e.command, e.result, why) from None
+                if not said:
+                    log.info(
+                        "arm: %s (%s); asking again until %g s have passed",
+                        e.result,
+                        why or "no reason given",
+                        timeout_s,
+                    )
+                    said = True
+            await self.clock.sleep(ARM_RETRY_S)
 
     async def disarm(self, timeout_s: float = 5.0) -> None:
         self._require("disarm")

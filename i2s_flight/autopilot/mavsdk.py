@@ -51,12 +51,15 @@ from i2s_flight.autopilot.base import (
     Telemetry,
     at_takeoff_height,
     check_command,
+    ready_check,
     wait_for_state,
 )
+from i2s_flight.autopilot.origin import PositionOrigin
 from i2s_flight.autopilot.url import ConnectionUrl, parse_url
 from i2s_flight.types import BodyVelocityCommand
 
 log = logging.getLogger(__name__)
+NOT_ARMABLE_MODES = frozenset({"LAND", "RTL"})  # PX4 refuses to arm there
 native_log = logging.getLogger(f"{__name__}.lib")  # libcmavsdk's own messages
 
 T = TypeVar("T")
@@ -147,6 +150,7 @@ class MavsdkAutopilot:
         self._in_air = False
         self._health_ok = False
         self._home_local: np.ndarray | None = None
+        self._origin = PositionOrigin()  # home x/y, the ground's z (not home's: it moves)
         self._last_heartbeat = -math.inf
         self._last_position = -math.inf
         self._position_stamp_s = math.nan
@@ -232,6 +236,9 @@ class MavsdkAutopilot:
     # --- streams ----------------------------------------------------------------------
     def _on_position(self, pv: Any) -> None:
         self._p_local = np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+        self._origin.ground(
+            self._p_local, not self._armed and self._landed_state == LANDED_ON_GROUND
+        )
         self._v_ned = np.array(
             [pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s], dtype=float
         )
@@ -272,11 +279,12 @@ class MavsdkAutopilot:
         try:
             f = json.loads(msg.fields_json)
             self._home_local = np.array([f["x"], f["y"], f["z"]], dtype=float)
+            self._origin.home(self._home_local)
         except (ValueError, KeyError, TypeError):
             log.warning("HOME_POSITION without local x/y/z: %.200s", msg.fields_json)
 
     def telemetry(self) -> Telemetry:
-        p = self._p_local if self._home_local is None else self._p_local - self._home_local
+        p = self._origin.relative(self._p_local)
         return Telemetry(
             stamp_s=self._stamp_s,
             p_ned_m=p.copy(),
@@ -322,7 +330,7 @@ class MavsdkAutopilot:
         try:
             await wait_for_state(
                 self.telemetry,
-                lambda _: not self._not_ready_reasons(),
+                ready_check(self._not_ready_reasons, timeout_s, log),
                 what="ready",
                 timeout_s=timeout_s,
             )
@@ -344,9 +352,13 @@ class MavsdkAutopilot:
         return reasons
 
     async def arm(self, timeout_s: float = 5.0) -> None:
+        """Leave a mode that refuses arming first (PX4: LAND, RTL, where missions end), as
+        a ground station does (issue 16 #6), then arm."""
         action, _ = self._plugins("arm")
         end = time.monotonic() + timeout_s
-        await self._call("arm", action.arm(), timeout_s)
+        if self._mode in NOT_ARMABLE_MODES:
+            await self.hold(timeout_s=max(0.05, end - time.monotonic()))
+        await self._call("arm", action.arm(), max(0.05, end - time.monotonic()))
         await wait_for_state(
             self.telemetry,
             lambda t: t.armed,

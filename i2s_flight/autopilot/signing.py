@@ -36,6 +36,7 @@ from __future__ import annotations
 import base64
 import binascii
 import hashlib
+import hmac
 import logging
 import os
 import re
@@ -292,7 +293,12 @@ class SignedLink:
         # pymavlink refused it: say why, and undo its early stream update (fix 1).
         t_low, t_high = self.mav.mav_sign_unpacker.unpack(msgbuf[-12:-6])
         stamp = t_low + (t_high << 32)
-        if before is not None and stamp <= before:
+        # pymavlink judges a new stream's timestamp before its signature, so a wrong key
+        # on an autopilot whose signing clock lags ours (ArduCopter's: 10-97 s, issue 16
+        # #9) read as "stale": the signature is checked first here.
+        if not self._signed_with_our_key(msgbuf):
+            self._pending = "bad_signature"
+        elif before is not None and stamp <= before:
             self._pending = "replay"
         elif before is None and stamp + NEW_STREAM_MAX_AGE < self.mav.signing.timestamp:
             self._pending = "stale"
@@ -303,6 +309,12 @@ class SignedLink:
         else:
             streams[stream] = before
         return False
+
+    def _signed_with_our_key(self, msgbuf: bytearray) -> bool:
+        """MAVLink 2's signature: the first 6 bytes of SHA-256(key + the packet up to the
+        signature), as pymavlink computes it."""
+        digest = hashlib.sha256(bytes(self.mav.signing.secret_key) + bytes(msgbuf[:-6])).digest()
+        return hmac.compare_digest(digest[:6], bytes(msgbuf[-6:]))
 
     def _allow_unsigned(self, _mav: Any, msg_id: int) -> bool:
         reason, self._pending = self._pending or "unsigned", None
@@ -340,3 +352,23 @@ class RefusalLog:
         )
         self._log.warning("%s: MAVLink signing refused %s", self._where, parts)
         self._pending.clear()
+
+
+#: What each refusal reason most likely means, for the user.
+_REFUSAL_HINTS = {
+    "bad_signature": "signed with another key: compare vehicle.signing's key with the autopilot's",
+    "unsigned": "the autopilot does not sign: set its key (SETUP_SIGNING) or fly without "
+    "vehicle.signing",
+    "stale": "timestamps over a minute older than ours: the autopilot's signing clock lags "
+    "(a few in its first second are normal)",
+    "replay": "packets seen before (a replay, or two links of one vehicle)",
+}
+
+
+def signing_hint(refused: dict[str, int]) -> str:
+    """One line on why the autopilot's messages were dropped, or "" if none were."""
+    if not refused:
+        return ""
+    reason, n = max(refused.items(), key=lambda kv: kv[1])
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(refused.items(), key=lambda kv: -kv[1]))
+    return f"its messages were refused for their signature ({counts}): {_REFUSAL_HINTS.get(reason, reason)}"

@@ -142,7 +142,11 @@ def test_a_valid_mission_does_reach_the_vehicle_port(
     """The control for the test above: the same CLI with a good file sends at once."""
     path = tmp_path / "good.yaml"
     path.write_text(
-        _mission(TAKEOFF + "  - skill: land\n", connection=f"udpout://127.0.0.1:{VEHICLE_PORT}")
+        _mission(
+            TAKEOFF + "  - skill: land\n",
+            connection=f"udpout://127.0.0.1:{VEHICLE_PORT}",
+            foresight="",  # the oracle is refused for a real vehicle (test_mission_needs.py)
+        )
     )
     result = CliRunner().invoke(
         app,

@@ -37,7 +37,7 @@ from i2s_flight.autopilot import (
     Telemetry,
     open_autopilot,
 )
-from i2s_flight.autopilot.base import LANDED_ON_GROUND
+from i2s_flight.autopilot.base import LANDED_ON_GROUND, wait_for_state
 from i2s_flight.types import BodyVelocityCommand
 
 SPEED = 4.0
@@ -134,11 +134,13 @@ async def test_contract_flight(flight: tuple[Case, Any]) -> None:
         assert np.isclose(np.linalg.norm(t.q_ned_frd), 1.0, atol=1e-3)
         assert abs(t.stamp_s - sim.t_s) < 0.5, (t.stamp_s, sim.t_s)  # autopilot (sim) time
 
-        # 3. a refusal is typed: PX4 and ArduCopter refuse to arm in LAND.
+        # 3. PX4 and ArduCopter refuse to arm in LAND, where every mission ends: arming
+        #    leaves it first, as a ground station does (issue 16 #6).
         await ap.land(wait=False)
-        with pytest.raises(CommandDenied) as denied:
-            await ap.arm()
-        assert "DENIED" in denied.value.result or "FAILED" in denied.value.result
+        await wait_for_state(ap.telemetry, lambda t: t.mode == "LAND", what="LAND", timeout_s=3.0)
+        await ap.arm()
+        assert ap.telemetry().armed and ap.telemetry().mode != "LAND", ap.telemetry().summary()
+        await ap.disarm()
         await ap.hold()
         assert ap.telemetry().mode == case.hold_mode
 
@@ -193,6 +195,32 @@ async def test_contract_flight(flight: tuple[Case, Any]) -> None:
     await ap.close()  # idempotent
     with pytest.raises(NotConnected):
         await ap.send_velocity_body(BodyVelocityCommand.hold())
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+async def test_a_refusal_is_typed_and_names_the_autopilots_reason(case: Case) -> None:
+    """A vehicle whose pre-arm checks never pass (the strict shim's pre-arm phase made
+    endless): arming ends in CommandDenied with the refusal, after asking again."""
+    sim_mod = pytest.importorskip("sitl.sim", reason="the SITL shim (pybullet) is not importable")
+    cfg = sim_mod.SimConfig(
+        world="plain",
+        autopilot=case.autopilot,
+        instance=case.instance,
+        speed=SPEED,
+        camera=None,
+        zenoh_endpoint=None,
+        prearm_s=1e9,
+    )
+    with sim_mod.Simulator(cfg) as sim:
+        ap = open_autopilot(case.backend, sim.ports.api_url, **case.kwargs)
+        try:
+            await ap.connect(timeout_s=5.0)
+            with pytest.raises(CommandDenied) as denied:
+                await ap.arm(timeout_s=2.0)
+        finally:
+            await ap.close()
+    assert any(w in denied.value.result for w in ("DENIED", "FAILED", "REJECTED")), denied.value
+    assert not sim.commander.armed
 
 
 async def test_position_age_counts_from_the_last_position_not_the_heartbeat(

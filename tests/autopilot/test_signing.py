@@ -1,6 +1,6 @@
 """MAVLink 2 signing on the app side: keys (files, modes, the environment, the CLI), the
 fixes over pymavlink, and the pymavlink backend flying signed against the real SITL shim
-over loopback UDP. SITL instances 203-205 (UDP 14743-14745, 14753-14755, 14783-14785,
+over loopback UDP. SITL instances 203-206 (UDP 14743-14745, 14753-14755, 14783-14785,
 18773-18775).
 """
 
@@ -174,6 +174,17 @@ def test_refusals_are_counted_by_reason_and_tick_follows_the_clock() -> None:
     assert abs(tx.signing.timestamp - mavlink_timestamp_now()) < 100_000  # within 1 s
 
 
+def test_a_wrong_key_reads_as_a_bad_signature_even_from_a_lagging_signing_clock() -> None:
+    """Issue 16 #9: ArduCopter's signing clock lagged the wall clock by 10-97 s, and a
+    wrong key showed up as "stale" refusals, which sent the user after clocks, not keys."""
+    rx = _receiver(fixed=True)
+    link = SignedLink(rx, KEY, sign_outgoing=False)
+    lagging = mavlink_timestamp_now() - 9_000_000  # 90 s behind (10 us units)
+    rx.parse_buffer(_command(_signed(OTHER_KEY, initial_timestamp=lagging)))
+    rx.parse_buffer(_command(_signed(KEY.with_link_id(9), initial_timestamp=lagging)))
+    assert dict(link.refused) == {"bad_signature": 1, "stale": 1}
+
+
 # --- the backends -------------------------------------------------------------------------
 
 
@@ -187,9 +198,14 @@ def test_mavsdk_refuses_a_signing_key_naming_the_mavlink_backend() -> None:
 def sim(request: pytest.FixtureRequest) -> Iterator[Any]:
     """A PX4 shim (instance and key from the test's parameter) at 4x real time."""
     sim_mod = pytest.importorskip("sitl.sim", reason="the SITL shim (pybullet) is not importable")
-    instance, key = request.param
+    instance, key, *autopilot = request.param
     cfg = sim_mod.SimConfig(
-        world="plain", instance=instance, speed=4.0, camera=None, zenoh_endpoint=None
+        world="plain",
+        instance=instance,
+        speed=4.0,
+        camera=None,
+        zenoh_endpoint=None,
+        autopilot=autopilot[0] if autopilot else "px4",
     )
     s = sim_mod.Simulator(cfg)  # not `with`: that starts the loop before the key is set
     s.endpoint.configure_signing(key)
@@ -236,10 +252,34 @@ async def test_the_app_refuses_an_autopilot_that_does_not_sign_with_its_key(
     """No HEARTBEAT counts unless signed with our key: the connection times out."""
     ap = open_autopilot("mavlink", sim.ports.api_url, signing=KEY)
     try:
-        with pytest.raises(ConnectionTimeout):
+        with pytest.raises(ConnectionTimeout) as err:
             await ap.connect(timeout_s=1.0)
     finally:
         await ap.close()
+    # The error says what the refusals mean (issue 16 #9), not only that nothing came.
+    hint = {"unsigned": "the autopilot does not sign", "bad_signature": "signed with another key"}
+    assert f"refused for their signature ({reason} " in str(err.value), err.value
+    assert hint[reason] in str(err.value), err.value
     refused = ap.signing_refused  # type: ignore[attr-defined]
     assert refused.get(reason, 0) > 10, refused  # the telemetry streams, all dropped
     assert sim.endpoint.stats["cmd_400"] == 0
+
+
+@pytest.mark.parametrize("sim", [(206, KEY, "ardupilot")], indirect=True)
+async def test_an_unsigned_app_on_a_signing_vehicle_is_told_why_nothing_answers(sim: Any) -> None:
+    """Issue 16 #9: an unsigned app on an ArduCopter port that refuses unsigned input heard
+    the HEARTBEATs, got no answer to anything it asked (ArduCopter streams nothing unasked)
+    and said only "no HOME_POSITION yet". (A real ArduCopter takes unsigned input on its
+    first port whatever the key; the shim refuses it on every port once keyed.)"""
+    from i2s_flight.autopilot.base import NotReady
+
+    ap = open_autopilot("mavlink", sim.ports.api_url)  # no key
+    try:
+        await ap.connect(timeout_s=5.0)
+        with pytest.raises(NotReady) as err:
+            await ap.wait_ready(timeout_s=1.5)
+    finally:
+        await ap.close()
+    assert "no HOME_POSITION yet" in err.value.reasons
+    assert any("signs its messages" in r and "vehicle.signing" in r for r in err.value.reasons)
+    assert sim.endpoint.stats["signing_refused"] > 0  # it did refuse what we sent
