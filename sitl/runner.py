@@ -33,6 +33,8 @@ def run_sitl(
     mavlink_key_env: str | None = None,
     allow_setup_signing: bool = False,
     privileged: bool = True,
+    ideal: bool = False,
+    prearm_s: float | None = None,
 ) -> int:
     import zenoh
 
@@ -64,6 +66,8 @@ def run_sitl(
             record_path=record,
             privileged=privileged,
             gui=gui,
+            ideal=ideal,
+            prearm_s=prearm_s,
         )
         key = resolve_key(mavlink_key_file, mavlink_key_env)  # before any socket opens
         sim = Simulator(cfg)

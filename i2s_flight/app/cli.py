@@ -116,6 +116,20 @@ def sitl(
             "queries (what a real vehicle gives; learned foresights fly so).",
         ),
     ] = False,
+    ideal: Annotated[
+        bool,
+        typer.Option(
+            "--ideal",
+            help="An exact vehicle: no pre-arm phase, home fixed, every stream unasked "
+            "(the real autopilots are strict; docs/sitl.md).",
+        ),
+    ] = False,
+    prearm_s: Annotated[
+        float | None,
+        typer.Option(
+            "--prearm-s", min=0.0, help="Pre-arm time after boot, sim s (default: from the seed)."
+        ),
+    ] = None,
 ) -> None:
     """Run the PyBullet SITL shim: a PX4 (or ArduPilot) vehicle on MAVLink/UDP."""
     from sitl.runner import run_sitl
@@ -138,6 +152,8 @@ def sitl(
             mavlink_key_env=mavlink_key_env,
             allow_setup_signing=allow_setup_signing,
             privileged=not no_privileged,
+            ideal=ideal,
+            prearm_s=prearm_s,
         )
     )
 

@@ -60,6 +60,9 @@ from i2s_flight.types import BodyVelocityCommand
 
 log = logging.getLogger(__name__)
 NOT_ARMABLE_MODES = frozenset({"LAND", "RTL"})  # PX4 refuses to arm there
+# MAVSDK's names for PX4's "not yet" (TEMPORARILY_REJECTED comes back as COMMAND_DENIED).
+ARM_NOT_YET = frozenset({"COMMAND_DENIED", "TEMPORARILY_REJECTED", "BUSY"})
+ARM_RETRY_S = 0.5
 native_log = logging.getLogger(f"{__name__}.lib")  # libcmavsdk's own messages
 
 T = TypeVar("T")
@@ -149,6 +152,7 @@ class MavsdkAutopilot:
         self._landed_state = LANDED_UNKNOWN
         self._in_air = False
         self._health_ok = False
+        self._last_text = ""  # the autopilot's last STATUSTEXT, for a refusal's reason
         self._home_local: np.ndarray | None = None
         self._origin = PositionOrigin()  # home x/y, the ground's z (not home's: it moves)
         self._last_heartbeat = -math.inf
@@ -196,6 +200,7 @@ class MavsdkAutopilot:
             self._consume(tel.subscribe_health_all_ok(), self._on_health),
             self._consume(direct.subscribe_message("HEARTBEAT"), self._on_heartbeat),
             self._consume(direct.subscribe_message("HOME_POSITION"), self._on_home),
+            self._consume(direct.subscribe_message("STATUSTEXT"), self._on_text),
         ]
         log.info(
             "connected to %s: system %d (MAVSDK %s)",
@@ -268,6 +273,11 @@ class MavsdkAutopilot:
 
     def _on_health(self, ok: bool) -> None:
         self._health_ok = bool(ok)
+
+    def _on_text(self, msg: Any) -> None:
+        if msg.system_id == self._sysid:
+            with contextlib.suppress(ValueError, KeyError, TypeError):
+                self._last_text = str(json.loads(msg.fields_json)["text"])
 
     def _on_heartbeat(self, msg: Any) -> None:
         if msg.system_id == self._sysid and msg.component_id == 1:
@@ -358,7 +368,23 @@ class MavsdkAutopilot:
         end = time.monotonic() + timeout_s
         if self._mode in NOT_ARMABLE_MODES:
             await self.hold(timeout_s=max(0.05, end - time.monotonic()))
-        await self._call("arm", action.arm(), max(0.05, end - time.monotonic()))
+        said = False
+        while True:  # PX4 refuses while its pre-arm checks fail after a cold boot (~4.3 s)
+            try:
+                await self._call("arm", action.arm(), max(0.05, end - time.monotonic()))
+                break
+            except CommandDenied as e:
+                if e.result not in ARM_NOT_YET or end - time.monotonic() <= ARM_RETRY_S:
+                    raise CommandDenied(e.command, e.result, self._last_text) from None
+                if not said:
+                    log.info(
+                        "arm: %s (%s); asking again until %g s have passed",
+                        e.result,
+                        self._last_text or "no reason given",
+                        timeout_s,
+                    )
+                    said = True
+            await asyncio.sleep(ARM_RETRY_S)
         await wait_for_state(
             self.telemetry,
             lambda t: t.armed,
