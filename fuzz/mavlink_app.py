@@ -4,7 +4,7 @@ The input is split into chunks as for the shim (:func:`fuzz.mavlink_shim.split`;
 chunk raw MAVLink or a well-formed message of a type the backend handles, by
 :func:`fuzz.mavframe.frame`), and the stream goes through the parser the backend opens (``mavlink2.MAVLink`` with robust
 parsing, MAVLink 2 from the first byte) and every message its reader thread hands on
-(``_HANDLED``) through :meth:`MavlinkAutopilot._on_message`, as on the event loop.
+(``HANDLED``) through :meth:`MavlinkAutopilot._on_message`, as on the event loop.
 A command and a parameter read are pending, so COMMAND_ACK and PARAM_VALUE meet a waiter.
 
 Property, after every message: nothing raised, and :meth:`telemetry` is valid: positions
@@ -26,13 +26,14 @@ from fuzz.mavframe import frame
 from fuzz.mavlink_shim import split
 from fuzz.targets import PropertyViolation
 from i2s_flight.autopilot.base import Telemetry
-from i2s_flight.autopilot.mavlink import _HANDLED, MavlinkAutopilot
+from i2s_flight.autopilot.mavlink import MavlinkAutopilot
+from i2s_flight.autopilot.mavlink_dialect import HANDLED
 
 PENDING_COMMAND = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
 PENDING_PARAM = "MIS_TAKEOFF_ALT"
 ANGLE_TOL_RAD = 2e-3
 NORM_TOL = 2e-2
-TYPES = tuple(sorted(_HANDLED))
+TYPES = tuple(sorted(HANDLED))
 
 _LOOP = asyncio.new_event_loop()  # futures need a loop; none has to run for set_result
 
@@ -80,7 +81,7 @@ class AppHarness:
             raise PropertyViolation(f"the parser raised {type(e).__name__}: {e}") from e
         n = 0
         for msg in msgs:
-            if msg.get_type() not in _HANDLED:
+            if msg.get_type() not in HANDLED:
                 continue
             n += 1
             self.ap._on_message(msg)

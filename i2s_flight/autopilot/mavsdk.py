@@ -376,6 +376,7 @@ class MavsdkAutopilot:
             except CommandDenied as e:
                 if e.result not in ARM_NOT_YET or end - time.monotonic() <= ARM_RETRY_S:
                     raise CommandDenied(e.command, e.result, self._last_text) from None
+                await asyncio.sleep(ARM_RETRY_S)  # its STATUSTEXT may follow the answer
                 if not said:
                     log.info(
                         "arm: %s (%s); asking again until %g s have passed",
@@ -384,7 +385,6 @@ class MavsdkAutopilot:
                         timeout_s,
                     )
                     said = True
-            await asyncio.sleep(ARM_RETRY_S)
         await wait_for_state(
             self.telemetry,
             lambda t: t.armed,
