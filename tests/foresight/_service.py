@@ -7,15 +7,25 @@ tests/foresight/test_remote_mission.py (17630-17649).
 
 from __future__ import annotations
 
+import asyncio
 import os
 import signal
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
+
+from i2s_flight.foresight import Foresight, Observation, Subgoal
+from i2s_flight.foresight.protocol import ErrorReply, ImagineReply, decode_reply
+from i2s_flight.foresight.service import ForesightService
+from i2s_flight.link.config import ZenohSettings, open_session
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -105,3 +115,71 @@ class ServiceProcess:
                 self.proc.wait(10)
         self._reader.join(5)
         return int(self.proc.returncode)
+
+
+# --- in-process service helpers (test_service.py, test_remote*.py) ---------------------
+
+
+class ScriptedForesight:
+    """A test backend: the observation mirrored left-right, after ``delay_s``; the prompt
+    "fail" raises, "wrong size" returns a subgoal of the wrong size."""
+
+    name = "scripted"
+    privileged = False
+
+    def __init__(self, delay_s: float = 0.0) -> None:
+        self.delay_s = delay_s
+        self.calls = 0
+        self.closed = False
+
+    def reset(self) -> None:
+        self.calls = 0
+
+    async def imagine(self, observation: Observation, prompt: str) -> Subgoal:
+        self.calls += 1
+        await asyncio.sleep(self.delay_s)
+        if prompt == "fail":
+            raise RuntimeError("the model fell over")
+        rgb = np.ascontiguousarray(observation.rgb[:, ::-1])
+        if prompt == "wrong size":
+            rgb = rgb[1:]
+        return Subgoal(rgb, observation.frame.stamp_s, self.name, {"call": self.calls})
+
+    async def close(self) -> None:
+        self.closed = True
+
+
+@contextmanager
+def serving(port: int, backend: Foresight, **kw: Any) -> Iterator[ForesightService]:
+    session = open_session(ZenohSettings.server(endpoint(port)))
+    service = ForesightService(session, backend, **kw)
+    service.start()
+    try:
+        yield service
+    finally:
+        service.stop()
+        session.close()
+
+
+@contextmanager
+def raw_client(port: int) -> Iterator[Any]:
+    session = open_session(ZenohSettings.client(endpoint(port)))
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def ask(session: Any, payload: bytes, timeout_s: float = 10.0) -> ImagineReply | ErrorReply:
+    """One raw query (asked again while the routes are still being learnt)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for reply in session.get("i2s/foresight/imagine", payload=payload, timeout=timeout_s):
+            data = (
+                reply.ok.payload.to_bytes()
+                if reply.ok is not None
+                else reply.err.payload.to_bytes()
+            )
+            return decode_reply(data)
+        time.sleep(0.05)
+    raise AssertionError("no reply")
