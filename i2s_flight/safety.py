@@ -74,7 +74,9 @@ class SafetyLimitsError(ValueError):
         self.expected = expected
 
 
-_NON_NEGATIVE_FIELDS = frozenset({"min_alt_m", "fence_margin_m"})
+NON_NEGATIVE_FIELDS = frozenset({"min_alt_m", "fence_margin_m"})
+"""The SafetyLimits fields that may be 0 (the rest must be > 0); the mission schema
+derives its overrides from them."""
 
 
 @dataclass(frozen=True)
@@ -102,7 +104,7 @@ class SafetyLimits:
             value = float(value)
             if not math.isfinite(value):
                 raise SafetyLimitsError(f.name, value, "must be finite")
-            if f.name in _NON_NEGATIVE_FIELDS:
+            if f.name in NON_NEGATIVE_FIELDS:
                 if value < 0.0:
                     raise SafetyLimitsError(f.name, value, "must be >= 0")
             elif value <= 0.0:

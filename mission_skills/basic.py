@@ -1,4 +1,5 @@
-"""The hard-coded skills: takeoff, hold, goto, yaw, forward, land, rtl.
+"""The hard-coded skills: takeoff, hold, goto, yaw, forward, land, rtl, each with its step
+model (the mission fields it takes), registered together in :data:`SKILLS`.
 
 Motion skills run in offboard and command body velocity through the runtime; distances
 and angles are measured from telemetry, durations on the autopilot's clock.
@@ -7,16 +8,138 @@ and angles are measured from telemetry, durations on the autopilot's clock.
 from __future__ import annotations
 
 import math
+from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import Field, model_validator
 
 from i2s_flight.frames import euler_to_matrix, wrap_angle
 from i2s_flight.types import BodyVelocityCommand
-from mission_skills import schema
+from mission_skills.schema_base import PosFloat, _LocatedIssues, _Step
 from mission_skills.skill import SKILLS, SkillContext, SkillResult
 
 TICK_S = 0.05  # skills refresh their command at 20 Hz (wall; every frame on a frame clock)
 ALT_HOLD_GAIN = 1.0  # vz = gain * altitude error: pure velocity control drifts in altitude
+
+
+# ---------------------------------------------------------------------------- steps
+
+
+class Takeoff(_Step):
+    """Arm, climb to ``alt_m`` above home (None: the autopilot's takeoff altitude)."""
+
+    skill: Literal["takeoff"]
+    alt_m: PosFloat | None = None
+    timeout_s: PosFloat = 30.0
+
+
+class Hold(_Step):
+    """Hover in place for ``duration_s``."""
+
+    skill: Literal["hold"]
+    duration_s: PosFloat
+
+
+class Goto(_Step):
+    """Fly a relative offset: ``north_m/east_m/down_m`` (NED) or ``forward_m/right_m/down_m``
+    (body, yaw-aligned at the start of the step)."""
+
+    skill: Literal["goto"]
+    north_m: float | None = None
+    east_m: float | None = None
+    forward_m: float | None = None
+    right_m: float | None = None
+    down_m: float | None = None
+    speed_m_s: PosFloat = 0.5
+    acceptance_m: PosFloat = 0.15
+    timeout_s: PosFloat | None = None
+    """None: twice the straight-line time plus 10 s."""
+
+    @model_validator(mode="after")
+    def _one_frame(self) -> Goto:
+        ned = [k for k in ("north_m", "east_m") if getattr(self, k) is not None]
+        body = [k for k in ("forward_m", "right_m") if getattr(self, k) is not None]
+        if ned and body:
+            raise _LocatedIssues(
+                [
+                    (
+                        (body[0],),
+                        "use north_m/east_m/down_m (NED) or forward_m/right_m/down_m (body), "
+                        f"not both; got {', '.join(ned + body)}",
+                    )
+                ]
+            )
+        if not ned and not body and self.down_m is None:
+            raise ValueError(
+                "needs an offset: north_m/east_m/down_m (NED) or forward_m/right_m/down_m (body)"
+            )
+        return self
+
+    @property
+    def frame(self) -> Literal["ned", "body_frd"]:
+        return "body_frd" if self.forward_m is not None or self.right_m is not None else "ned"
+
+    @property
+    def offset_m(self) -> tuple[float, float, float]:
+        """The offset in :attr:`frame`: (north, east, down) or (forward, right, down)."""
+        if self.frame == "body_frd":
+            return (self.forward_m or 0.0, self.right_m or 0.0, self.down_m or 0.0)
+        return (self.north_m or 0.0, self.east_m or 0.0, self.down_m or 0.0)
+
+    @property
+    def effective_timeout_s(self) -> float:
+        if self.timeout_s is not None:
+            return self.timeout_s
+        return 2.0 * math.dist((0.0, 0.0, 0.0), self.offset_m) / self.speed_m_s + 10.0
+
+
+class Yaw(_Step):
+    """Turn by ``angle_deg`` (positive: clockwise seen from above, as NED yaw) at ``rate_deg_s``."""
+
+    skill: Literal["yaw"]
+    angle_deg: Annotated[float, Field(ge=-360, le=360)]
+    rate_deg_s: PosFloat = 30.0
+    timeout_s: PosFloat | None = None
+    """None: twice the turn time plus 5 s."""
+
+    @property
+    def effective_timeout_s(self) -> float:
+        if self.timeout_s is not None:
+            return self.timeout_s
+        return 2.0 * abs(self.angle_deg) / self.rate_deg_s + 5.0
+
+
+class Forward(_Step):
+    """The hard-coded crossing: fly ``distance_m`` straight ahead at ``speed_m_s``."""
+
+    skill: Literal["forward"]
+    distance_m: PosFloat
+    speed_m_s: PosFloat
+    timeout_s: PosFloat | None = None
+    """None: twice the nominal time plus 10 s."""
+
+    @property
+    def effective_timeout_s(self) -> float:
+        if self.timeout_s is not None:
+            return self.timeout_s
+        return 2.0 * self.distance_m / self.speed_m_s + 10.0
+
+
+class Land(_Step):
+    """Land where the vehicle is and wait until it reports landed."""
+
+    skill: Literal["land"]
+    timeout_s: PosFloat = 60.0
+
+
+class Rtl(_Step):
+    """Return to home and land there."""
+
+    skill: Literal["rtl"]
+    timeout_s: PosFloat = 120.0
+
+
+# ---------------------------------------------------------------------------- skills
 
 
 def _yaw_rotation(yaw_rad: float) -> np.ndarray:
@@ -62,10 +185,10 @@ async def _fly_to(
 ARM_TIMEOUT_S = 10.0
 
 
-class Takeoff:
+class TakeoffSkill:
     name = "takeoff"
 
-    def __init__(self, step: schema.Takeoff) -> None:
+    def __init__(self, step: Takeoff) -> None:
         self.step = step
 
     async def run(self, ctx: SkillContext) -> SkillResult:
@@ -79,10 +202,10 @@ class Takeoff:
         return SkillResult(True, f"at {ap.telemetry().height_m:.2f} m")
 
 
-class Hold:
+class HoldSkill:
     name = "hold"
 
-    def __init__(self, step: schema.Hold) -> None:
+    def __init__(self, step: Hold) -> None:
         self.step = step
 
     async def run(self, ctx: SkillContext) -> SkillResult:
@@ -95,10 +218,10 @@ class Hold:
         return SkillResult(True, f"held {self.step.duration_s:.1f} s")
 
 
-class Goto:
+class GotoSkill:
     name = "goto"
 
-    def __init__(self, step: schema.Goto) -> None:
+    def __init__(self, step: Goto) -> None:
         self.step = step
 
     async def run(self, ctx: SkillContext) -> SkillResult:
@@ -116,10 +239,10 @@ class Goto:
         )
 
 
-class Yaw:
+class YawSkill:
     name = "yaw"
 
-    def __init__(self, step: schema.Yaw) -> None:
+    def __init__(self, step: Yaw) -> None:
         self.step = step
 
     async def run(self, ctx: SkillContext) -> SkillResult:
@@ -146,13 +269,13 @@ class Yaw:
             await ctx.rt.tick(TICK_S)
 
 
-class Forward:
+class ForwardSkill:
     """The hard-coded crossing: fly ``distance_m`` straight ahead at ``speed_m_s``,
     holding heading and altitude."""
 
     name = "forward"
 
-    def __init__(self, step: schema.Forward) -> None:
+    def __init__(self, step: Forward) -> None:
         self.step = step
 
     async def run(self, ctx: SkillContext) -> SkillResult:
@@ -184,10 +307,10 @@ class Forward:
             await ctx.rt.tick(TICK_S)
 
 
-class Land:
+class LandSkill:
     name = "land"
 
-    def __init__(self, step: schema.Land | None = None) -> None:
+    def __init__(self, step: Land | None = None) -> None:
         self.timeout_s = step.timeout_s if step is not None else 60.0
 
     async def run(self, ctx: SkillContext) -> SkillResult:
@@ -197,10 +320,10 @@ class Land:
         return SkillResult(True, "landed")
 
 
-class Rtl:
+class RtlSkill:
     name = "rtl"
 
-    def __init__(self, step: schema.Rtl) -> None:
+    def __init__(self, step: Rtl) -> None:
         self.step = step
 
     async def run(self, ctx: SkillContext) -> SkillResult:
@@ -216,13 +339,13 @@ class Rtl:
         return SkillResult(False, f"not home after {self.step.timeout_s:.0f} s")
 
 
-for _cls, _name in (
-    (Takeoff, "takeoff"),
-    (Hold, "hold"),
-    (Goto, "goto"),
-    (Yaw, "yaw"),
-    (Forward, "forward"),
-    (Land, "land"),
-    (Rtl, "rtl"),
+for _skill, _step in (
+    (TakeoffSkill, Takeoff),
+    (HoldSkill, Hold),
+    (GotoSkill, Goto),
+    (YawSkill, Yaw),
+    (ForwardSkill, Forward),
+    (LandSkill, Land),
+    (RtlSkill, Rtl),
 ):
-    SKILLS.register(_name)(_cls)
+    SKILLS.register(_skill.name, step=_step, kinds=("drone",))(_skill)

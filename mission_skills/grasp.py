@@ -14,11 +14,13 @@
 from __future__ import annotations
 
 import asyncio
+from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import Field
 
 from i2s_flight.types import Twist
-from mission_skills.schema_arm import Grasp as GraspStep
+from mission_skills.schema_base import PosFloat, _Step
 from mission_skills.skill import SKILLS, ArmSurface, SkillContext, SkillResult
 
 TICK_S = 1.0 / 30.0  # the runtime's twist rate: a fresh command every tick
@@ -40,12 +42,30 @@ def lift_twist(T_base_cam: np.ndarray, speed_m_s: float) -> Twist:
     return Twist(R_base_cam.T @ np.array([0.0, 0.0, speed_m_s]), np.zeros(3), "camera")
 
 
-@SKILLS.register("grasp")
-class Grasp:
+class Grasp(_Step):
+    """Close the gripper, then lift ``lift_m`` straight up (base z) at ``speed_m_s``."""
+
+    skill: Literal["grasp"]
+    lift_m: Annotated[float, Field(ge=0)] = 0.05
+    speed_m_s: PosFloat = 0.03
+    gripper_timeout_s: PosFloat = 3.0
+    """How long the gripper may take to report closed."""
+    timeout_s: PosFloat | None = None
+    """None: twice the lift time plus the gripper timeout plus 5 s."""
+
+    @property
+    def effective_timeout_s(self) -> float:
+        if self.timeout_s is not None:
+            return self.timeout_s
+        return 2.0 * self.lift_m / self.speed_m_s + self.gripper_timeout_s + 5.0
+
+
+@SKILLS.register("grasp", step=Grasp, kinds=("arm",))
+class GraspSkill:
     name = "grasp"
     uses_camera = True  # the app opens the mission's camera only for such skills
 
-    def __init__(self, step: GraspStep) -> None:
+    def __init__(self, step: Grasp) -> None:
         self.step = step
 
     async def run(self, ctx: SkillContext) -> SkillResult:

@@ -21,9 +21,10 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field, field_validator
 
 from i2s_flight.foresight.base import (
     ForesightError,
@@ -35,7 +36,7 @@ from i2s_flight.foresight.base import (
 from i2s_flight.servo.base import CONTROLLERS, Controller, ServoObservation
 from i2s_flight.servo.metrics import SubgoalServo, subgoal_servo
 from i2s_flight.types import Frame
-from mission_skills import schema
+from mission_skills.schema_base import Name, PosFloat, PosInt, _Step
 from mission_skills.servo_inputs import ServoInputs, subgoal_tilt
 from mission_skills.skill import SKILLS, ArmSurface, SkillContext, SkillResult
 
@@ -45,12 +46,37 @@ DEFAULT_FORESIGHT_TIMEOUT_S = 30.0
 MAX_CONTROLLER_FAULTS = 5
 
 
-@SKILLS.register("imagine_servo")
-class ImagineServo:
+class ImagineServo(_Step):
+    """The paper's Algorithm 1: imagine a subgoal, servo to it, repeat until the foresight
+    "has arrived" (two successive subgoals closer than ``eps_p``) or the budget is spent."""
+
+    skill: Literal["imagine_servo"]
+    prompt: Annotated[str, Field(min_length=1)]
+    eps_p: PosFloat = 200.0
+    """Successive-subgoal difference: MSE over pixels and channels of uint8 RGB."""
+    eps_phi: PosFloat = 650.0
+    """Photometric error ``sum (I - I*)^2 / (H * W)`` under which a subgoal is reached."""
+    subgoal_budget: PosInt = 12
+    timeout_s: PosFloat = 180.0
+    controller: Name = "rtvs"
+    controller_options: dict[str, Any] = Field(default_factory=dict)
+    servo_max_steps: PosInt = 300
+    """Control steps per subgoal before moving on to the next one."""
+
+    @field_validator("prompt")
+    @classmethod
+    def _prompt_not_blank(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError(f"must not be blank, got {v!r}")
+        return v.strip()
+
+
+@SKILLS.register("imagine_servo", step=ImagineServo, kinds=("drone", "arm"))
+class ImagineServoSkill:
     name = "imagine_servo"
     uses_camera = True  # the app opens the mission's camera only for such skills
 
-    def __init__(self, step: schema.ImagineServo) -> None:
+    def __init__(self, step: ImagineServo) -> None:
         self.step = step
 
     def make_controller(self, ctx: SkillContext) -> Controller:

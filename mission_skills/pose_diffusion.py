@@ -19,14 +19,16 @@ from __future__ import annotations
 import asyncio
 import gc
 import math
-from typing import Any
+from pathlib import Path
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field, field_validator
 
 from i2s_flight.policy.actions import camera_twist_from_action
 from i2s_flight.servo.photometric import photometric_error
 from i2s_flight.types import Frame
-from mission_skills import schema
+from mission_skills.schema_base import PosFloat, PosInt, _Step
 from mission_skills.skill import SKILLS, SkillContext, SkillResult
 
 #: Consecutive small actions that mean "arrived".
@@ -51,12 +53,44 @@ def _generator(seed: int) -> Any:
     return torch.Generator().manual_seed(seed)
 
 
-@SKILLS.register("pose_diffusion")
+class PoseDiffusion(_Step):
+    """The paper's Pose-Diffusion baseline: a policy trained on the demonstrations
+    (``i2s-flight train-policy``) samples the next camera motion from each frame; flown as
+    ``motion / step_time_s`` (speed and turn rate capped) until its translation stays below
+    ``stop_translation_m`` for a few frames (arrived) or ``max_steps`` frames have run."""
+
+    skill: Literal["pose_diffusion"]
+    model_dir: Annotated[str, Field(min_length=1)]
+    """The policy folder (``OUT/model`` of ``i2s-flight train-policy``: config.json, model.safetensors)."""
+    max_steps: PosInt = 900
+    sample_steps: PosInt = 10
+    """DDIM denoising steps per action."""
+    stop_translation_m: PosFloat = 0.1
+    step_time_s: PosFloat = 1.0
+    """The time one predicted motion (one demonstration step) is flown in."""
+    max_speed_m_s: PosFloat = 0.5
+    max_rate_rad_s: PosFloat = 0.8
+    timeout_s: PosFloat = 120.0
+
+    @field_validator("model_dir")
+    @classmethod
+    def _model_folder(cls, v: str) -> str:
+        # Checked before take-off: a missing model would otherwise fail in the air.
+        try:
+            folder = Path(v).expanduser()
+        except RuntimeError:  # ~nosuchuser/...: no home to expand to
+            raise ValueError(f"cannot expand the home folder in {v!r}") from None
+        if not (folder / "config.json").is_file():
+            raise ValueError(f"no pose-diffusion model folder (with config.json) at {v!r}")
+        return v
+
+
+@SKILLS.register("pose_diffusion", step=PoseDiffusion, kinds=("drone",))
 class PoseDiffusionSkill:
     name = "pose_diffusion"
     uses_camera = True  # the app opens the mission's camera only for such skills
 
-    def __init__(self, step: schema.PoseDiffusion) -> None:
+    def __init__(self, step: PoseDiffusion) -> None:
         self.step = step
 
     async def run(self, ctx: SkillContext) -> SkillResult:

@@ -1,6 +1,6 @@
 """Arm missions (a ``robot:`` section): reach a pre-grasp pose with ``imagine_servo``, then
 ``grasp``. Validated like drone missions (errors name file:line, field and value); this
-module registers the kind with :mod:`mission_skills.schema`.
+:mod:`mission_skills.schema` loads this kind for a mission with a ``robot:`` section.
 
 What differs from a drone mission:
 
@@ -17,19 +17,17 @@ What differs from a drone mission:
 
 from __future__ import annotations
 
-import dataclasses
 import re
 import typing
-from typing import Annotated, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, ClassVar, Literal, TypeAlias
 
 from pydantic import Field, field_validator, model_validator
 
-from i2s_flight.safety import TwistLimits, TwistLimitsError
-from mission_skills.schema import (
-    MISSION_KINDS,
-    SKILL_KINDS,
-    ForesightConfig,
-    ImagineServo,
+from i2s_flight.safety import TwistLimits
+from mission_skills.catalog import step_models, step_union
+from mission_skills.grasp import Grasp
+from mission_skills.imagine_servo import ImagineServo
+from mission_skills.schema_base import (
     Loc,
     PosFloat,
     PosInt,
@@ -37,7 +35,9 @@ from mission_skills.schema import (
     _MissionBase,
     _Model,
     _Step,
+    overrides_of,
 )
+from mission_skills.schema_sections import ForesightConfig
 
 SIM_CONNECTION = "sim"
 ROBOT_KINDS = ("xarm",)
@@ -139,25 +139,9 @@ class RobotConfig(_Model):
         return self
 
 
-class TwistSafetyOverrides(_Model):
-    """Any :class:`i2s_flight.safety.TwistLimits` field; the rest keep their defaults."""
-
-    max_speed_m_s: PosFloat | None = None
-    max_rate_rad_s: PosFloat | None = None
-    max_accel_m_s2: PosFloat | None = None
-    max_ang_accel_rad_s2: PosFloat | None = None
-
-    def limits(self, base: TwistLimits | None = None) -> TwistLimits:
-        """``base`` (default: the governor's defaults) with these overrides applied."""
-        return dataclasses.replace(base or TwistLimits(), **self.model_dump(exclude_none=True))
-
-    @model_validator(mode="after")
-    def _consistent(self) -> TwistSafetyOverrides:
-        try:
-            self.limits()
-        except TwistLimitsError as e:
-            raise _LocatedIssues([((e.field,), f"{e.expected}, got {e.value!r}")]) from None
-        return self
+class TwistSafetyOverrides(overrides_of(TwistLimits)):  # type: ignore[misc]
+    """Any :class:`i2s_flight.safety.TwistLimits` field; the rest keep their defaults
+    (the fields are TwistLimits' own, built from its dataclass fields)."""
 
 
 class ArmCameraConfig(_Model):
@@ -179,27 +163,12 @@ class ArmCameraConfig(_Model):
         return self
 
 
-class Grasp(_Step):
-    """Close the gripper, then lift ``lift_m`` straight up (base z) at ``speed_m_s``."""
-
-    skill: Literal["grasp"]
-    lift_m: Annotated[float, Field(ge=0)] = 0.05
-    speed_m_s: PosFloat = 0.03
-    gripper_timeout_s: PosFloat = 3.0
-    """How long the gripper may take to report closed."""
-    timeout_s: PosFloat | None = None
-    """None: twice the lift time plus the gripper timeout plus 5 s."""
-
-    @property
-    def effective_timeout_s(self) -> float:
-        if self.timeout_s is not None:
-            return self.timeout_s
-        return 2.0 * self.lift_m / self.speed_m_s + self.gripper_timeout_s + 5.0
-
-
-ArmStep = Annotated[ImagineServo | Grasp, Field(discriminator="skill")]
-ARM_SKILLS: dict[str, type[_Step]] = {"imagine_servo": ImagineServo, "grasp": Grasp}
-"""Skill name -> its step model, for arm missions."""
+if TYPE_CHECKING:
+    ArmStep: TypeAlias = _Step
+else:
+    ArmStep = step_union("arm")
+ARM_SKILLS: dict[str, type[_Step]] = step_models("arm")
+"""Skill name -> its step model, for arm missions (from the skill registry)."""
 
 
 class ArmMission(_MissionBase):
@@ -237,7 +206,3 @@ class ArmMission(_MissionBase):
                     (*at, "speed_m_s"),
                     f"exceeds safety.max_speed_m_s ({lim.max_speed_m_s:g}), got {step.speed_m_s!r}",
                 )
-
-
-MISSION_KINDS["robot"] = ArmMission
-SKILL_KINDS["arm"] = ("an arm mission (robot:)", ARM_SKILLS)

@@ -1,7 +1,9 @@
 """The Skill protocol, what a skill may touch (SkillContext, RobotRuntime), and the registry.
 
-A skill is built from its validated mission step (``SKILLS.create(step.skill, step=step)``)
-and run with a context. It commands the robot only through the runtime, which governs
+A skill registers itself and its step model (the mission fields it takes) in one place,
+``@SKILLS.register("name", step=StepModel, kinds=("drone",))``; the mission schema builds
+its step unions from the registry. A skill is built from its validated mission step
+(``SKILLS.create(step.skill, step=step)``) and run with a context. It commands the robot only through the runtime, which governs
 every command: ``ctx.rt.command_twist(twist, source)`` for a controller's twist (any robot),
 ``ctx.rt.command(BodyVelocityCommand)`` in the drone's own skills. It ends with a
 SkillResult or raises (FlightFault, AutopilotError, CameraError, ForesightError), and the
@@ -20,7 +22,7 @@ from collections.abc import Callable, Coroutine
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, TypeVar, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar, get_args, runtime_checkable
 
 import numpy as np
 
@@ -29,6 +31,9 @@ from i2s_flight.foresight.base import Foresight
 from i2s_flight.registry import Registry
 from i2s_flight.servo.dof import DofSpec
 from i2s_flight.types import Frame, Twist
+
+if TYPE_CHECKING:
+    from mission_skills.schema_base import _Step
 
 T = TypeVar("T")
 
@@ -237,7 +242,60 @@ class Skill(Protocol):
     async def run(self, ctx: SkillContext) -> SkillResult: ...
 
 
-SKILLS: Registry[Skill] = Registry("skill")
+MISSION_KIND_NAMES: dict[str, str] = {
+    "drone": "a drone mission (vehicle:)",
+    "arm": "an arm mission (robot:)",
+}
+"""The kinds of mission a skill may serve, and how errors name them."""
+
+
+class SkillRegistry(Registry[Skill]):
+    """Skill name -> (factory, step model, mission kinds): the one table of skills.
+
+    The schema reads :meth:`steps` to build each mission kind's step union, the runner
+    :meth:`create` to build a step's skill; a new skill is one ``register`` call in its
+    own module (listed in :mod:`mission_skills.catalog`)."""
+
+    def __init__(self) -> None:
+        super().__init__("skill")
+        self._steps: dict[str, type[_Step]] = {}
+        self._kinds: dict[str, tuple[str, ...]] = {}
+
+    def register(  # type: ignore[override]
+        self, name: str, step: type[_Step] | None = None, kinds: tuple[str, ...] = ()
+    ) -> Callable[[Callable[..., Skill]], Callable[..., Skill]]:
+        if step is None:
+            raise TypeError(f"skill {name!r}: give its step model (register(name, step=...))")
+        tags = (
+            get_args(step.model_fields["skill"].annotation) if "skill" in step.model_fields else ()
+        )
+        if tags != (name,):
+            raise ValueError(
+                f"skill {name!r}: its step model {step.__name__} must declare "
+                f"skill: Literal[{name!r}], got {tags or 'none'}"
+            )
+        unknown = [k for k in kinds if k not in MISSION_KIND_NAMES]
+        if not kinds or unknown:
+            raise ValueError(
+                f"skill {name!r}: kinds must name some of {', '.join(MISSION_KIND_NAMES)}, "
+                f"got {kinds!r}"
+            )
+        deco = super().register(name)
+        self._steps[name] = step
+        self._kinds[name] = kinds
+        return deco
+
+    def steps(self, kind: str) -> dict[str, type[_Step]]:
+        """The step models of a mission kind, by skill name, in registration order."""
+        return {n: m for n, m in self._steps.items() if kind in self._kinds[n]}
+
+    def kinds_of(self, name: str) -> tuple[str, ...]:
+        """The mission kinds that take skill ``name`` (() if there is no such skill)."""
+        return self._kinds.get(name, ())
+
+
+SKILLS = SkillRegistry()
+"""Every skill: its factory (built from its validated step), its step model, its kinds."""
 
 
 def skill_uses_camera(name: str) -> bool:
