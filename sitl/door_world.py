@@ -49,21 +49,10 @@ import numpy as np
 
 from i2s_flight.frames import R_ENU_NED
 from sitl import textures
-from sitl.world import (
-    VEHICLE_RADIUS_M,
-    WORLDS,
-    Door,
-    World,
-    _Aabb,
-    _add_furniture,
-    _far_shell,
-    _near_shell,
-    _place_furniture,
-    _random_light,
-    _reset,
-    _Rooms,
-    _SceneBuilder,
-)
+from sitl.rooms import _Aabb, _add_furniture, _far_shell, _near_shell, _place_furniture, _Rooms
+from sitl.scene import VEHICLE_RADIUS_M, Door, World
+from sitl.scene_builder import _random_light, _reset, _SceneBuilder
+from sitl.world import WORLDS
 
 DISTANCE_M = (2.0, 5.0)  # spawn -> the wall's mid-plane
 LATERAL_M = 1.5  # the door centre's offset from the spawn, either side
@@ -145,7 +134,7 @@ def _box_point_distance(lo: np.ndarray, hi: np.ndarray, pts: np.ndarray) -> np.n
 
 
 def _corridor_check(path_xy: np.ndarray, wall_x: float):
-    """``clear(lo, hi)`` for :func:`sitl.world._place_furniture`: the box keeps 0.75 m from
+    """``clear(lo, hi)`` for :func:`sitl.rooms._place_furniture`: the box keeps 0.75 m from
     the path before the wall, 0.85 m after, and 0.9 m from the spawn."""
     clearance = np.where(path_xy[:, 0] < wall_x, 0.75, 0.85)
 
