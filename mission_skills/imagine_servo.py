@@ -24,8 +24,9 @@ import time
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
+import i2s_flight.servo  # noqa: F401  (registers the controllers the step may name)
 from i2s_flight.foresight.base import (
     ForesightError,
     ForesightTimeout,
@@ -36,7 +37,8 @@ from i2s_flight.foresight.base import (
 from i2s_flight.servo.base import CONTROLLERS, Controller, ServoObservation
 from i2s_flight.servo.metrics import SubgoalServo, subgoal_servo
 from i2s_flight.types import Frame
-from mission_skills.schema_base import Name, PosFloat, PosInt, _Step
+from mission_skills.schema_base import Name, PosFloat, PosInt, _LocatedIssues, _Step
+from mission_skills.schema_options import option_issues
 from mission_skills.servo_inputs import ServoInputs, subgoal_tilt
 from mission_skills.skill import SKILLS, ArmSurface, SkillContext, SkillResult
 
@@ -69,6 +71,23 @@ class ImagineServo(_Step):
         if not v.strip():
             raise ValueError(f"must not be blank, got {v!r}")
         return v.strip()
+
+    @model_validator(mode="after")
+    def _controller_and_options(self) -> ImagineServo:
+        # At load, with file:line: a bad name or option would otherwise fail in the air.
+        if self.controller not in CONTROLLERS:
+            known = ", ".join(CONTROLLERS.names())
+            raise _LocatedIssues(
+                [(("controller",), f"unknown controller {self.controller!r}; known: {known}")]
+            )
+        factory = CONTROLLERS.factory(self.controller)
+        assert factory is not None  # in CONTROLLERS: checked above
+        issues = option_issues(
+            "controller", self.controller, factory, self.controller_options, ("controller_options",)
+        )
+        if issues:
+            raise _LocatedIssues(issues)
+        return self
 
 
 @SKILLS.register("imagine_servo", step=ImagineServo, kinds=("drone", "arm"))

@@ -1,0 +1,85 @@
+"""A step's controller and its options are checked at load, each problem at its
+file:line, from the controller's own signature (not a copied list of options)."""
+
+from __future__ import annotations
+
+import textwrap
+
+import pytest
+
+from i2s_flight.servo.base import CONTROLLERS
+from mission_skills.schema import ImagineServo, MissionError, parse_mission
+from mission_skills.schema_options import options_model
+
+HEAD = """\
+name: t
+foresight: {backend: oracle}
+steps:
+  - skill: takeoff
+  - skill: imagine_servo
+    prompt: go
+"""
+
+
+def _issues(body: str) -> list[str]:
+    with pytest.raises(MissionError) as e:
+        parse_mission(
+            HEAD + textwrap.indent(textwrap.dedent(body), "    ") + "  - skill: land\n", "m.yaml"
+        )
+    return list(e.value.issues)
+
+
+def test_good_options_load_and_reach_the_controller_unchanged() -> None:
+    m = parse_mission(
+        HEAD + "    controller_options: {iterations: 1, betas: [0.9, 0.99], depth: 'true'}\n"
+        "  - skill: land\n"
+    )
+    step = m.steps[1]
+    assert isinstance(step, ImagineServo)
+    assert step.controller_options == {"iterations": 1, "betas": [0.9, 0.99], "depth": "true"}
+    CONTROLLERS.create("rtvs", dof="multirotor4", seed=0, **step.controller_options)
+
+
+def test_a_bad_option_is_refused_at_its_line_naming_the_controllers_options() -> None:
+    issues = _issues(
+        """\
+        controller: rtvs
+        controller_options:
+          iterations: 1.5
+          betaz: [0.9, 0.99]
+          betas: [0.9, 0.99, 0.5]
+        """
+    )
+    assert issues[0] == (
+        "m.yaml:9: steps[1].imagine_servo.controller_options.iterations: "
+        "expected an integer, got 1.5 (float)"
+    )
+    assert issues[1].startswith(
+        "m.yaml:10: steps[1].imagine_servo.controller_options.betaz: not an option of "
+        "controller 'rtvs' (its options: horizon, adaptive_horizon,"
+    )
+    assert issues[2].startswith("m.yaml:11: steps[1].imagine_servo.controller_options.betas: ")
+    assert len(issues) == 3
+
+
+def test_an_unknown_controller_is_refused_at_load() -> None:
+    (msg,) = _issues("controller: nosuch\n")
+    assert msg == (
+        "m.yaml:7: steps[1].imagine_servo.controller: unknown controller 'nosuch'; "
+        f"known: {', '.join(CONTROLLERS.names())}"
+    )
+
+
+def test_the_options_are_the_factorys_parameters() -> None:
+    import inspect
+
+    for name in CONTROLLERS.names():
+        factory = CONTROLLERS.factory(name)
+        assert factory is not None
+        params = inspect.signature(factory).parameters
+        named = {
+            p
+            for p, v in params.items()
+            if v.kind is v.KEYWORD_ONLY or v.kind is v.POSITIONAL_OR_KEYWORD
+        }
+        assert set(options_model(name, factory).model_fields) == named - {"dof", "seed"}
