@@ -107,6 +107,80 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+# ---------------------------------------------------------------------------- rotation vectors,
+# yaw, interpolation: the one set of these helpers (the simulators, the arm's poses and the
+# servo's synthetic scenes import them from here).
+
+
+def yaw_matrix(yaw_rad: float) -> np.ndarray:
+    """Rotation by ``yaw_rad`` about z."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation by ``|rotvec|`` radians about ``rotvec``."""
+    r = np.asarray(rotvec, dtype=np.float64).reshape(3)
+    theta = float(np.linalg.norm(r))
+    if theta < 1e-12:
+        return np.eye(3)
+    k = r / theta
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * (K @ K)
+
+
+def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """Axis-angle vector of a rotation (angle in [0, pi])."""
+    q = matrix_to_quat(np.asarray(R, dtype=np.float64))  # w >= 0: angle <= pi
+    s = float(np.linalg.norm(q[1:]))
+    if s < 1e-12:
+        return np.zeros(3)
+    angle = 2.0 * math.atan2(s, float(q[0]))
+    return q[1:] / s * angle
+
+
+def se3_exp(xi: np.ndarray) -> np.ndarray:
+    """``exp`` of the twist ``xi = (v, w)`` (6,): the motion after holding it for unit time."""
+    xi = np.asarray(xi, dtype=np.float64).reshape(6)
+    v, w = xi[:3], xi[3:]
+    th = float(np.linalg.norm(w))
+    K = skew(w)
+    if th < 1e-9:
+        V = np.eye(3) + 0.5 * K + K @ K / 6.0
+    else:
+        V = np.eye(3) + (1.0 - np.cos(th)) / th**2 * K + (th - np.sin(th)) / th**3 * (K @ K)
+    return make_transform(rotvec_to_matrix(w), V @ v)
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """The angle of a rotation matrix, in degrees (0..180)."""
+    c = (np.trace(R) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def slerp(q0_wxyz: np.ndarray, q1_wxyz: np.ndarray, fraction: float) -> np.ndarray:
+    """Spherical interpolation along the shorter arc, unit (w, x, y, z)."""
+    a = np.asarray(q0_wxyz, dtype=np.float64) / np.linalg.norm(q0_wxyz)
+    b = np.asarray(q1_wxyz, dtype=np.float64) / np.linalg.norm(q1_wxyz)
+    dot = float(a @ b)
+    if dot < 0.0:
+        b, dot = -b, -dot
+    if dot > 0.9995:  # nearly equal: lerp is exact enough and stable
+        q = a + fraction * (b - a)
+        return q / np.linalg.norm(q)
+    theta = math.acos(min(dot, 1.0))
+    q = (math.sin((1.0 - fraction) * theta) * a + math.sin(fraction * theta) * b) / math.sin(theta)
+    return q / np.linalg.norm(q)
+
+
+def quat_distance(q_wxyz: np.ndarray, q_ref_wxyz: np.ndarray) -> float:
+    """The paper's rotation error: ``min(|q - q*|, |q + q*|)`` of unit quaternions
+    (about half the rotation angle in radians for small angles)."""
+    a = np.asarray(q_wxyz, dtype=np.float64) / np.linalg.norm(q_wxyz)
+    b = np.asarray(q_ref_wxyz, dtype=np.float64) / np.linalg.norm(q_ref_wxyz)
+    return float(min(np.linalg.norm(a - b), np.linalg.norm(a + b)))
+
+
 def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = R

@@ -8,12 +8,16 @@ z forward).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
 
 from i2s_flight.frames import make_transform, matrix_to_quat, quat_to_matrix
+from i2s_flight.frames import matrix_to_rotvec as matrix_to_rotvec  # re-exported
+from i2s_flight.frames import quat_distance as quat_distance  # re-exported
+from i2s_flight.frames import rotvec_to_matrix as rotvec_to_matrix  # re-exported
+from i2s_flight.frames import slerp as slerp  # re-exported
+from i2s_flight.frames import yaw_matrix as yaw_matrix  # re-exported
 
 
 def check_transform(T: np.ndarray, name: str = "T") -> np.ndarray:
@@ -58,52 +62,10 @@ def look_at(p_cam_m: np.ndarray, p_target_m: np.ndarray, down_hint: np.ndarray) 
     return make_transform(np.column_stack([x, y, z]), p)
 
 
-def yaw_matrix(yaw_rad: float) -> np.ndarray:
-    """Rotation by ``yaw_rad`` about z."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def yaw_axes(yaw_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """The (x, y) axes of a body turned ``yaw_rad`` about z, in the base frame."""
     R = yaw_matrix(yaw_rad)
     return R[:, 0].copy(), R[:, 1].copy()
-
-
-def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation by ``|rotvec|`` radians about ``rotvec``."""
-    r = np.asarray(rotvec, dtype=np.float64).reshape(3)
-    theta = float(np.linalg.norm(r))
-    if theta < 1e-12:
-        return np.eye(3)
-    k = r / theta
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * (K @ K)
-
-
-def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
-    """Axis-angle vector of a rotation (angle in [0, pi])."""
-    q = matrix_to_quat(np.asarray(R, dtype=np.float64))  # w >= 0: angle <= pi
-    s = float(np.linalg.norm(q[1:]))
-    if s < 1e-12:
-        return np.zeros(3)
-    angle = 2.0 * math.atan2(s, float(q[0]))
-    return q[1:] / s * angle
-
-
-def slerp(q0_wxyz: np.ndarray, q1_wxyz: np.ndarray, fraction: float) -> np.ndarray:
-    """Spherical interpolation along the shorter arc, unit (w, x, y, z)."""
-    a = np.asarray(q0_wxyz, dtype=np.float64) / np.linalg.norm(q0_wxyz)
-    b = np.asarray(q1_wxyz, dtype=np.float64) / np.linalg.norm(q1_wxyz)
-    dot = float(a @ b)
-    if dot < 0.0:
-        b, dot = -b, -dot
-    if dot > 0.9995:  # nearly equal: lerp is exact enough and stable
-        q = a + fraction * (b - a)
-        return q / np.linalg.norm(q)
-    theta = math.acos(min(dot, 1.0))
-    q = (math.sin((1.0 - fraction) * theta) * a + math.sin(fraction * theta) * b) / math.sin(theta)
-    return q / np.linalg.norm(q)
 
 
 def interpolate_pose(T0: np.ndarray, T1: np.ndarray, fraction: float) -> np.ndarray:
@@ -112,14 +74,6 @@ def interpolate_pose(T0: np.ndarray, T1: np.ndarray, fraction: float) -> np.ndar
     p = (1.0 - f) * T0[:3, 3] + f * T1[:3, 3]
     q = slerp(matrix_to_quat(T0[:3, :3]), matrix_to_quat(T1[:3, :3]), f)
     return make_transform(quat_to_matrix(q), p)
-
-
-def quat_distance(q_wxyz: np.ndarray, q_ref_wxyz: np.ndarray) -> float:
-    """The paper's rotation error: ``min(|q - q*|, |q + q*|)`` of unit quaternions
-    (about half the rotation angle in radians for small angles)."""
-    a = np.asarray(q_wxyz, dtype=np.float64) / np.linalg.norm(q_wxyz)
-    b = np.asarray(q_ref_wxyz, dtype=np.float64) / np.linalg.norm(q_ref_wxyz)
-    return float(min(np.linalg.norm(a - b), np.linalg.norm(a + b)))
 
 
 def pose_error(T_base_cam: np.ndarray, T_base_cam_goal: np.ndarray) -> tuple[float, float]:

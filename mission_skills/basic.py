@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from i2s_flight.frames import euler_to_matrix, wrap_angle
+from i2s_flight.frames import wrap_angle, yaw_matrix
 from i2s_flight.types import BodyVelocityCommand
 from mission_skills.schema_base import PosFloat, _LocatedIssues, _Step
 from mission_skills.skill import SKILLS, SkillContext, SkillResult
@@ -142,10 +142,6 @@ class Rtl(_Step):
 # ---------------------------------------------------------------------------- skills
 
 
-def _yaw_rotation(yaw_rad: float) -> np.ndarray:
-    return euler_to_matrix(0.0, 0.0, yaw_rad)
-
-
 async def _ensure_offboard(ctx: SkillContext) -> None:
     if not ctx.rt.offboard:
         await ctx.rt.enter_offboard()
@@ -176,7 +172,7 @@ async def _fly_to(
             return SkillResult(False, f"timeout after {timeout_s:.1f} s, {dist:.2f} m left")
         v_ned = err_ned * min(1.0, speed_m_s / max(dist, 1e-6))
         v_ned = v_ned * min(1.0, dist / 0.5 + 0.2)  # slow down over the last half metre
-        v_body = _yaw_rotation(t.yaw_rad).T @ v_ned
+        v_body = yaw_matrix(t.yaw_rad).T @ v_ned
         yaw_rate = -1.0 * wrap_angle(t.yaw_rad - yaw_hold)
         rt.command(BodyVelocityCommand(v_body, yaw_rate, rt.now(), "goto"))
         await ctx.rt.tick(TICK_S)
@@ -227,7 +223,7 @@ class GotoSkill:
     async def run(self, ctx: SkillContext) -> SkillResult:
         t = ctx.autopilot.telemetry()
         offset = np.asarray(self.step.offset_m, dtype=float)
-        offset_ned = _yaw_rotation(t.yaw_rad) @ offset if self.step.frame == "body_frd" else offset
+        offset_ned = yaw_matrix(t.yaw_rad) @ offset if self.step.frame == "body_frd" else offset
         timeout = self.step.effective_timeout_s
         return await _fly_to(
             ctx,
@@ -283,7 +279,7 @@ class ForwardSkill:
         await _ensure_offboard(ctx)
         t0 = ctx.autopilot.telemetry()
         p0, yaw0, z0 = t0.p_ned_m.copy(), t0.yaw_rad, float(t0.p_ned_m[2])
-        heading = _yaw_rotation(yaw0)[:, 0]
+        heading = yaw_matrix(yaw0)[:, 0]
         start, timeout = rt.now(), self.step.effective_timeout_s
         while True:
             rt.check()
@@ -301,7 +297,7 @@ class ForwardSkill:
             speed = min(self.step.speed_m_s, max(0.15, remaining))
             v_ned = heading * speed
             v_ned[2] = ALT_HOLD_GAIN * (z0 - float(t.p_ned_m[2]))
-            v_body = _yaw_rotation(t.yaw_rad).T @ v_ned
+            v_body = yaw_matrix(t.yaw_rad).T @ v_ned
             yaw_rate = -1.0 * wrap_angle(t.yaw_rad - yaw0)
             rt.command(BodyVelocityCommand(v_body, yaw_rate, rt.now(), "forward"))
             await ctx.rt.tick(TICK_S)

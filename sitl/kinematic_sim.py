@@ -20,7 +20,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from i2s_flight.frames import invert_transform, make_transform, matrix_to_quat, skew
+from i2s_flight.frames import invert_transform, make_transform, matrix_to_quat
+from i2s_flight.frames import rotation_angle_deg as rotation_angle_deg  # re-exported
+from i2s_flight.frames import rotvec_to_matrix as so3_exp  # re-exported under its old name
+from i2s_flight.frames import se3_exp as se3_exp  # re-exported
 from i2s_flight.servo.base import CONTROLLERS, Controller, ServoObservation, ServoOutput
 from i2s_flight.servo.convergence import ConvergenceMonitor, ServoStatus
 from i2s_flight.servo.dof import DofSpec
@@ -28,33 +31,6 @@ from i2s_flight.servo.photometric import photometric_error
 from i2s_flight.types import Frame, Intrinsics, Pose, Twist
 
 RenderFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-
-
-def so3_exp(w: np.ndarray) -> np.ndarray:
-    w = np.asarray(w, dtype=np.float64).reshape(3)
-    th = float(np.linalg.norm(w))
-    K = skew(w)
-    if th < 1e-9:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th**2 * (K @ K)
-
-
-def se3_exp(xi: np.ndarray) -> np.ndarray:
-    """``exp`` of the twist ``xi = (v, w)`` (6,): the motion after holding it for unit time."""
-    xi = np.asarray(xi, dtype=np.float64).reshape(6)
-    v, w = xi[:3], xi[3:]
-    th = float(np.linalg.norm(w))
-    K = skew(w)
-    if th < 1e-9:
-        V = np.eye(3) + 0.5 * K + K @ K / 6.0
-    else:
-        V = np.eye(3) + (1.0 - np.cos(th)) / th**2 * K + (th - np.sin(th)) / th**3 * (K @ K)
-    return make_transform(so3_exp(w), V @ v)
-
-
-def rotation_angle_deg(R: np.ndarray) -> float:
-    c = (np.trace(R) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
 @dataclass

@@ -13,23 +13,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from i2s_flight.frames import make_transform, skew
+from i2s_flight.frames import make_transform, rotvec_to_matrix
 from i2s_flight.types import Frame, Intrinsics, Pose
-
-
-def rotation_from_rotvec(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: the rotation matrix of the rotation vector ``w`` (axis * angle, rad)."""
-    w = np.asarray(w, dtype=np.float64).reshape(3)
-    theta = float(np.linalg.norm(w))
-    if theta < 1e-12:
-        return np.eye(3) + skew(w)
-    k = skew(w / theta)
-    return np.eye(3) + np.sin(theta) * k + (1.0 - np.cos(theta)) * (k @ k)
 
 
 def pose_from_motion(t_m: np.ndarray, rotvec_rad: np.ndarray) -> np.ndarray:
     """4x4 ``T_a_b`` with translation ``t_m`` and rotation vector ``rotvec_rad``."""
-    return make_transform(rotation_from_rotvec(rotvec_rad), np.asarray(t_m, dtype=np.float64))
+    return make_transform(rotvec_to_matrix(rotvec_rad), np.asarray(t_m, dtype=np.float64))
 
 
 @dataclass
