@@ -38,7 +38,7 @@ from i2s_flight.servo.base import CONTROLLERS, Controller, ServoObservation
 from i2s_flight.servo.metrics import SubgoalServo, subgoal_servo
 from i2s_flight.types import Frame
 from mission_skills.schema_base import Name, PosFloat, PosInt, _LocatedIssues, _Step
-from mission_skills.schema_options import option_issues
+from mission_skills.schema_options import CONTROLLER_RUNTIME_ARGUMENTS, option_issues
 from mission_skills.servo_inputs import ServoInputs, subgoal_tilt
 from mission_skills.skill import SKILLS, ArmSurface, SkillContext, SkillResult
 
@@ -83,7 +83,12 @@ class ImagineServo(_Step):
         factory = CONTROLLERS.factory(self.controller)
         assert factory is not None  # in CONTROLLERS: checked above
         issues = option_issues(
-            "controller", self.controller, factory, self.controller_options, ("controller_options",)
+            "controller",
+            self.controller,
+            factory,
+            self.controller_options,
+            ("controller_options",),
+            CONTROLLER_RUNTIME_ARGUMENTS,
         )
         if issues:
             raise _LocatedIssues(issues)

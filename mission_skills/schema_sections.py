@@ -9,8 +9,10 @@ from typing import Annotated, Any, Literal, TypeAlias
 
 from pydantic import Field, field_validator, model_validator
 
+import i2s_flight.foresight  # noqa: F401  (registers the foresights a mission may name)
 from i2s_flight.autopilot.signing import looks_like_key
 from i2s_flight.autopilot.url import ConnectionUrlError, parse_url
+from i2s_flight.foresight.base import FORESIGHTS
 from i2s_flight.frames import CameraMount
 from i2s_flight.safety import NON_NEGATIVE_FIELDS, SafetyLimits
 from i2s_flight.types import Intrinsics
@@ -23,6 +25,7 @@ from mission_skills.schema_base import (
     _Model,
     overrides_of,
 )
+from mission_skills.schema_options import option_issues
 
 _ENV_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _SECRET_WORDS = ("key", "secret", "passw", "token")
@@ -131,10 +134,27 @@ class VehicleConfig(_Model):
 
 
 class ForesightConfig(_Model):
-    """The subgoal generator: a registry name and the options its factory takes."""
+    """The subgoal generator: a registry name and the options its factory takes (checked
+    here against the factory's signature; ``timeout_s`` is the skill's deadline per
+    subgoal, for every backend)."""
 
     backend: Name
     options: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _backend_and_options(self) -> ForesightConfig:
+        if self.backend not in FORESIGHTS:
+            known = ", ".join(FORESIGHTS.names())
+            raise _LocatedIssues(
+                [(("backend",), f"unknown foresight {self.backend!r}; known: {known}")]
+            )
+        options = {k: v for k, v in self.options.items() if k != "timeout_s"}
+        factory = FORESIGHTS.factory(self.backend)
+        assert factory is not None  # in FORESIGHTS: checked above
+        issues = option_issues("foresight", self.backend, factory, options, ("options",))
+        if issues:
+            raise _LocatedIssues(issues)
+        return self
 
 
 class SafetyOverrides(overrides_of(SafetyLimits, non_negative=NON_NEGATIVE_FIELDS)):  # type: ignore[misc]

@@ -9,7 +9,7 @@ import pytest
 
 from i2s_flight.servo.base import CONTROLLERS
 from mission_skills.schema import ImagineServo, MissionError, parse_mission
-from mission_skills.schema_options import options_model
+from mission_skills.schema_options import CONTROLLER_RUNTIME_ARGUMENTS, options_model
 
 HEAD = """\
 name: t
@@ -82,4 +82,29 @@ def test_the_options_are_the_factorys_parameters() -> None:
             for p, v in params.items()
             if v.kind is v.KEYWORD_ONLY or v.kind is v.POSITIONAL_OR_KEYWORD
         }
-        assert set(options_model(name, factory).model_fields) == named - {"dof", "seed"}
+        model = options_model(name, factory, CONTROLLER_RUNTIME_ARGUMENTS)
+        assert set(model.model_fields) == named - {"dof", "seed"}
+
+
+def test_foresight_options_are_checked_at_load_against_the_backends_signature() -> None:
+    body = "steps:\n  - skill: takeoff\n  - skill: land\n"
+    parse_mission(  # a good one, with the skill's own timeout_s, loads
+        "name: t\nforesight: {backend: warp, options: {model_dir: m, arrive_m: 0.1, timeout_s: 9}}\n"
+        + body
+    )
+    with pytest.raises(MissionError) as e:
+        parse_mission(
+            "name: t\nforesight:\n  backend: warp\n  options:\n    model_dir: 3\n    arrive: 1\n"
+            + body,
+            "m.yaml",
+        )
+    assert list(e.value.issues) == [
+        "m.yaml:5: foresight.options.model_dir: expected str | Path, got 3 (int)",
+        "m.yaml:6: foresight.options.arrive: not an option of foresight 'warp' (its options: "
+        "model_dir, arrive_m, arrive_deg, arrive_wall_m, step_scale, torch_threads)",
+    ]
+    with pytest.raises(MissionError) as e:
+        parse_mission("name: t\nforesight: {backend: nope}\n" + body, "m.yaml")
+    assert str(e.value).startswith("m.yaml:2: foresight.backend: unknown foresight 'nope'; known: ")
+    # The oracle and the remote take their builders' options (**options): any name.
+    parse_mission("name: t\nforesight: {backend: remote, options: {endpoint: tcp/h:1}}\n" + body)
