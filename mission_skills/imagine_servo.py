@@ -78,7 +78,7 @@ class ImagineServo(_Step):
         if self.controller not in CONTROLLERS:
             known = ", ".join(CONTROLLERS.names())
             raise _LocatedIssues(
-                [(("controller",), f"unknown controller {self.controller!r}; known: {known}")]
+                [(("controller",), f"unknown {self.controller!r}; known: {known}")]
             )
         factory = CONTROLLERS.factory(self.controller)
         assert factory is not None  # in CONTROLLERS: checked above

@@ -76,7 +76,10 @@ def options_model(
             continue
         if p.kind is p.VAR_POSITIONAL or p.name in runtime:
             continue
-        default = ... if p.default is p.empty else p.default
+        # A required parameter may come from the app's builder (the simulator's door for
+        # the oracle, the rendered goal for final-image): not required here. Defaults are
+        # not validated, so a missing one passes; a given one is checked against its type.
+        default = None if p.default is p.empty else p.default
         fields[p.name] = (_yaml_form(hints.get(p.name, Any)), default)
     config = ConfigDict(extra=extra, strict=True, allow_inf_nan=False, arbitrary_types_allowed=True)
     return create_model(f"{name}-options", __config__=config, **fields)  # type: ignore[call-overload, no-any-return]
@@ -107,8 +110,6 @@ def option_issues(
                 allowed = ", ".join(model.model_fields)
                 msg = f"not an option of {what} {name!r} (its options: {allowed})"
                 issues.append(((*at, key), msg))
-            elif err["type"] == "missing":
-                issues.append(((*at, key), f"{what} {name!r} needs this option"))
             elif len(errs) > 1:  # each member of a union refused it: say what it takes
                 expected = _type_text(hints.get(key, Any))
                 value = options.get(key)

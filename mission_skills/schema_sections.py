@@ -145,9 +145,7 @@ class ForesightConfig(_Model):
     def _backend_and_options(self) -> ForesightConfig:
         if self.backend not in FORESIGHTS:
             known = ", ".join(FORESIGHTS.names())
-            raise _LocatedIssues(
-                [(("backend",), f"unknown foresight {self.backend!r}; known: {known}")]
-            )
+            raise _LocatedIssues([(("backend",), f"unknown {self.backend!r}; known: {known}")])
         options = {k: v for k, v in self.options.items() if k != "timeout_s"}
         factory = FORESIGHTS.factory(self.backend)
         assert factory is not None  # in FORESIGHTS: checked above

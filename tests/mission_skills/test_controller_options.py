@@ -65,7 +65,7 @@ def test_a_bad_option_is_refused_at_its_line_naming_the_controllers_options() ->
 def test_an_unknown_controller_is_refused_at_load() -> None:
     (msg,) = _issues("controller: nosuch\n")
     assert msg == (
-        "m.yaml:7: steps[1].imagine_servo.controller: unknown controller 'nosuch'; "
+        "m.yaml:7: steps[1].imagine_servo.controller: unknown 'nosuch'; "
         f"known: {', '.join(CONTROLLERS.names())}"
     )
 
@@ -105,6 +105,8 @@ def test_foresight_options_are_checked_at_load_against_the_backends_signature() 
     ]
     with pytest.raises(MissionError) as e:
         parse_mission("name: t\nforesight: {backend: nope}\n" + body, "m.yaml")
-    assert str(e.value).startswith("m.yaml:2: foresight.backend: unknown foresight 'nope'; known: ")
-    # The oracle and the remote take their builders' options (**options): any name.
+    assert str(e.value).startswith("m.yaml:2: foresight.backend: unknown 'nope'; known: ")
+    # A required parameter may come from the app's builder (final-image's goal in the
+    # simulator); the oracle and the remote take their builders' options (**options).
+    parse_mission("name: t\nforesight: {backend: final-image}\n" + body)
     parse_mission("name: t\nforesight: {backend: remote, options: {endpoint: tcp/h:1}}\n" + body)
