@@ -24,8 +24,9 @@ drone mission (:class:`Mission`), ``robot:`` an arm mission (:class:`ArmMission`
 with ``imagine_servo``, then ``grasp``). Each kind has its own skills, safety limits and
 camera section; a skill of the other kind is refused naming the kind it belongs to.
 
-Backend names (autopilot, camera, foresight, controller) are checked by the runtime's
-registries, which this module does not import.
+The foresight and a step's controller are checked here, name and options (typed from the
+backend's own signature, :mod:`~mission_skills.schema_options`); the autopilot and camera
+names by the runtime's registries when they are built.
 
 Where the pieces are: the shared base (errors, field types, YAML node lookups) in
 :mod:`~mission_skills.schema_base`; the YAML reading in :mod:`~mission_skills.schema_yaml`;
