@@ -1,9 +1,14 @@
-"""The clocks the app's waits run on: the wall, or a deterministic lockstep simulator's frames.
+"""The clocks the app's waits run on: the wall, a paced lockstep simulator, or its frames.
 
 Every wait that needs the vehicle to move on (a skill's refresh tick, a sleep, waiting for
-a state in the autopilot) goes through a clock:
+a state in the autopilot) goes through a clock. The app builds one clock for a flight and
+hands it to the autopilot at construction (``Autopilot.clock``); the runtime reads it
+there, so the autopilot's waits and the runtime's timing can never disagree:
 
 - :class:`WallClock`: ``asyncio.sleep``; what a real vehicle needs.
+- :class:`LockstepClock`: the wall too, against a lockstep simulator whose frames the
+  runtime acknowledges no faster than the wall clock (*paced*): the autopilot's sim-time
+  timers (offboard loss: 1 s) then see the wall-clock setpoint stream at its real rate.
 - :class:`FrameClock`: time moves only when the runtime's camera pump *advances* it to a
   frame's stamp. A waiting task *parks*; the pump wakes every parked task, waits until
   each has parked again (or finished), then sends the setpoint and acknowledges the
@@ -34,9 +39,11 @@ class Repeating(Protocol):
 
 
 class TickClock(Protocol):
-    """What waits run on. ``frame_driven``: time moves only on frames (deterministic)."""
+    """What waits run on. ``frame_driven``: time moves only on frames (deterministic).
+    ``paced``: a lockstep simulator's frames are acknowledged no faster than the wall."""
 
     frame_driven: bool
+    paced: bool
 
     def now_s(self) -> float: ...
 
@@ -53,6 +60,7 @@ class TickClock(Protocol):
 
 class WallClock:
     frame_driven = False
+    paced = False
 
     def now_s(self) -> float:
         return time.monotonic()
@@ -71,6 +79,12 @@ class WallClock:
 
         # The caller owns it (cancels and awaits it): see Clock.repeat.
         return asyncio.create_task(loop(), name="wall-clock-repeat")
+
+
+class LockstepClock(WallClock):
+    """The wall clock, for a lockstep simulator paced to it (module docstring)."""
+
+    paced = True
 
 
 class _Callback:
@@ -92,6 +106,7 @@ class FrameClock:
     """
 
     frame_driven = True
+    paced = False  # the frames are the clock: each one is acknowledged once decided
 
     def __init__(self, stall_s: float = 120.0, settle_s: float = 120.0) -> None:
         if not (stall_s > 0 and settle_s > 0):

@@ -27,6 +27,7 @@ from i2s_flight.app.runner import run_mission
 from i2s_flight.app.runtime import FlightFault, FlightRuntime, LinkLost, RuntimeConfig
 from i2s_flight.app.wiring import FlightEnv, build_camera, build_foresight, mount_of
 from i2s_flight.autopilot import AutopilotError, open_autopilot
+from i2s_flight.frame_clock import LockstepClock
 from mission_skills.schema import Mission, parse_mission
 from mission_skills.skill import SkillContext
 from soak.inject import FaultTargets, Injector
@@ -38,9 +39,7 @@ FORESIGHT_TIMEOUT_S = 4.0
 #: A mission that runs longer than this (wall) is cancelled: the soak must move on.
 MISSION_WALL_LIMIT_S = 240.0
 #: What the runtime uses in lockstep (as ``i2s-flight mission``): the invariants read it.
-#: Every acknowledgement at real time: the autopilot's offboard-loss timer (sim time) then
-#: sees the 20 Hz wall-clock setpoint stream as a real autopilot would.
-RUNTIME_CONFIG = RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S, lockstep_real_time=True)
+RUNTIME_CONFIG = RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S)
 
 
 def mission_yaml(
@@ -173,7 +172,10 @@ async def fly_mission(
         heartbeat_lost_s=RUNTIME_CONFIG.heartbeat_lost_s,
         plan=[f.to_json() for f in plan],
     )
-    ap = open_autopilot(mission.vehicle.autopilot, env.app_url)
+    # Every acknowledgement at real time (a paced lockstep clock): the autopilot's
+    # offboard-loss timer (sim time) then sees the 20 Hz wall-clock setpoint stream as a
+    # real autopilot would.
+    ap = open_autopilot(mission.vehicle.autopilot, env.app_url, clock=LockstepClock())
     camera = foresight = None
     flight_env = FlightEnv(session=env.session, simulated=True, lockstep=True)
     side: asyncio.Task[None] | None = None

@@ -1,5 +1,5 @@
-"""The arm's runtime: one asyncio TaskGroup around the mission, like the drone's
-:class:`~i2s_flight.app.runtime.FlightRuntime`, over the arm agent's Zenoh link.
+"""The arm's runtime: the runtime core (:mod:`i2s_flight.app.runtime_core`) with the arm as
+its robot: ``govern_twist`` -> one twist on the arm agent's Zenoh link.
 
 Tasks:
 
@@ -27,78 +27,39 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import sys
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 
-from i2s_flight.app.fault_scope import FaultScope, LinkLost
 from i2s_flight.app.flightlog import FlightLog
-from i2s_flight.app.runtime import StreamStats, first_error
+from i2s_flight.app.runtime_core import RuntimeCore, StreamConfig
 from i2s_flight.camera.base import Camera
+from i2s_flight.command_source import CommandSource
 from i2s_flight.robot.arm_link import ArmLink
 from i2s_flight.robot.frame_feed import FrameFeed
 from i2s_flight.safety import TwistLimits, govern_twist
 from i2s_flight.servo.dof import DofSpec
 from i2s_flight.types import Frame, Twist
 
-if sys.version_info >= (3, 11):
-    from asyncio import TaskGroup
-else:  # pragma: no cover - exercised on 3.10 only
-    from exceptiongroup import BaseExceptionGroup
-    from taskgroup import TaskGroup
-
 log = logging.getLogger(__name__)
-T = TypeVar("T")
-#: Sources whose zero twist is a deliberate stop: a stale camera or state adds no fault.
-HOLD_SOURCES = ("hold", "abort", "skill_hold", "safe_end")
 
 
 @dataclass(frozen=True)
-class ArmRuntimeConfig:
+class ArmRuntimeConfig(StreamConfig):
+    """The core's settings (``camera_stale_clock``: the same rule as the drone's) and the
+    arm's."""
+
     twist_rate_hz: float = 30.0
-    camera_stale_s: float = 0.5
-    # "wall": wrist-frame age on the wall clock. "sim": on the agent's clock (lockstep: the
-    # simulator advances only as frames are acknowledged, so a starved CPU stalls camera
-    # and arm together and the wall clock would cry wolf; a camera that stops while the
-    # arm runs on still ages in sim time). The wall backstop catches a frozen simulator.
-    # The same rule as the drone's RuntimeConfig.camera_stale_clock.
-    camera_stale_clock: str = "wall"
-    camera_stale_backstop_s: float = 10.0
     state_stale_s: float = 0.5
     link_lost_s: float = 2.0
-    command_max_age_s: float = 0.5  # a command not refreshed for this long becomes a hold
-    watchdog_period_s: float = 0.05
-    telemetry_log_period_s: float = 0.2
     first_frame_s: float = 3.0  # engage() waits this long for the first wrist frame
 
     def __post_init__(self) -> None:
-        if not 1.0 <= self.twist_rate_hz <= 100.0:
-            raise ValueError(
-                f"ArmRuntimeConfig.twist_rate_hz: expected 1..100 Hz, got {self.twist_rate_hz}"
-            )
-        if self.camera_stale_clock not in ("wall", "sim"):
-            raise ValueError(
-                "ArmRuntimeConfig.camera_stale_clock: expected wall or sim, "
-                f"got {self.camera_stale_clock!r}"
-            )
-        for name in (
-            "camera_stale_s",
-            "camera_stale_backstop_s",
-            "state_stale_s",
-            "link_lost_s",
-            "command_max_age_s",
-            "watchdog_period_s",
-            "telemetry_log_period_s",
-            "first_frame_s",
-        ):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"ArmRuntimeConfig.{name}: must be > 0, got {v}")
+        self._check("twist_rate_hz", 100.0, ("state_stale_s", "link_lost_s", "first_frame_s"))
 
     @classmethod
     def lockstep(cls) -> ArmRuntimeConfig:
@@ -107,7 +68,7 @@ class ArmRuntimeConfig:
         return cls(camera_stale_clock="sim", state_stale_s=2.0, link_lost_s=3.0)
 
 
-class ArmRuntime(FaultScope):
+class ArmRuntime(RuntimeCore[tuple[Twist, str]]):
     """The arm's :class:`~mission_skills.skill.RobotRuntime` (and ``ArmSurface``).
 
     ``link``: the agent's Zenoh link (opened here if it is not); ``wrist``: the eye camera,
@@ -115,6 +76,9 @@ class ArmRuntime(FaultScope):
     every foresight observation; ``first_frame_index``: frames below it belong to an
     earlier episode and are ignored.
     """
+
+    stream_name = "twist-stream"
+    camera_what = "wrist frame"
 
     def __init__(
         self,
@@ -130,15 +94,14 @@ class ArmRuntime(FaultScope):
         wall: Callable[[], float] = time.monotonic,
     ) -> None:
         self.link = link.open()
-        self.camera = wrist
         self.overhead = overhead
         self.limits = limits
-        self.log = flightlog
-        self.config = config or (ArmRuntimeConfig.lockstep() if lockstep else ArmRuntimeConfig())
+        self.config: ArmRuntimeConfig = config or (
+            ArmRuntimeConfig.lockstep() if lockstep else ArmRuntimeConfig()
+        )
+        self._init_core(wrist, flightlog, self.config.twist_rate_hz, wall)
+        self.camera: Camera = wrist
         self.lockstep = lockstep
-        self._wall = wall
-        self._cmd: tuple[Twist, str] | None = None
-        self._cmd_wall = -math.inf
         self._last_sent: Twist | None = None
         self._last_sent_t = -math.inf
         # The slew reference: the last twist sent at an earlier robot time. Twists sent at
@@ -150,12 +113,9 @@ class ArmRuntime(FaultScope):
         self._seq = 0
         self._engaged = False
         self._now = 0.0  # now() never goes back
-        self._init_fault_scope()
-        self.camera_fault = self.state_fault = self.link_lost = False
-        self.stream = StreamStats()
+        self.state_fault = False
         self.last_reasons: tuple[str, ...] = ()
         self.feed = FrameFeed(wrist, self.frame_done, first_frame_index)
-        self._stopping = False
         self.kicks = 0
         self._state_t = -math.inf
         self.tick_s = math.inf
@@ -177,6 +137,9 @@ class ArmRuntime(FaultScope):
             t = st.t_s + max(0.0, self._wall() - self.link.state_wall_s())
         self._now = max(self._now, t)
         return self._now
+
+    def _sim_now(self) -> float | None:
+        return None if self.link.state() is None else self.now()
 
     async def sleep(self, duration_s: float, poll_s: float = 0.02) -> None:
         end = self.now() + duration_s
@@ -200,7 +163,7 @@ class ArmRuntime(FaultScope):
         if not self._engaged:
             await self.next_frame(-1, timeout_s=self.config.first_frame_s)
             self._engaged = True
-            self.hold("engage")
+            self.hold(CommandSource.ENGAGE)
             self._event("twist stream started")
 
     def command_twist(self, twist: Twist, source: str) -> None:
@@ -211,26 +174,25 @@ class ArmRuntime(FaultScope):
             )
         if not np.all(np.isfinite(twist.as_vector())):
             raise ValueError(f"ArmRuntime.command_twist: non-finite twist {twist}")
-        self._cmd = (twist, source)
-        self._cmd_wall = self._wall()
-        self._send_one()
+        self._set_command((twist, source))
+        self._publish()
 
-    def hold(self, source: str = "hold") -> None:
+    def hold(self, source: str = CommandSource.HOLD) -> None:
         self.command_twist(Twist.zero("camera"), source)
 
-    def _send_one(self) -> None:
+    async def _send_one(self, dt_s: float) -> None:
+        self._publish()  # the agent's tick, not the stream's, is the slew's step
+
+    def _publish(self) -> None:
         """Govern the newest command and publish it (the stream and new commands)."""
         if not self._engaged or self.link_lost:
             return
-        cfg = self.config
-        fresh = self._cmd is not None and self._wall() - self._cmd_wall <= cfg.command_max_age_s
-        twist, source = (
-            self._cmd if fresh and self._cmd is not None else (Twist.zero(), "no_fresh_command")
-        )
+        cmd = self._fresh_command()
+        twist, source = cmd if cmd is not None else (Twist.zero(), "no_fresh_command")
         stale = self.camera_fault or self.state_fault or self.camera_stale()[0]
-        stale = stale or self.link.state_age_s() > cfg.state_stale_s
-        if stale and source not in HOLD_SOURCES:
-            twist, source = Twist.zero(), "stale"
+        stale = stale or self.link.state_age_s() > self.config.state_stale_s
+        if self._held_for_staleness(source, stale):
+            twist, source = Twist.zero(), CommandSource.STALE
         now = self.now()
         if now > self._last_sent_t:
             self._ref, self._ref_t = self._last_sent, self._last_sent_t
@@ -241,9 +203,7 @@ class ArmRuntime(FaultScope):
         self.link.publish_twist(sent, self._seq, now)
         self._seq += 1
         self._last_sent, self._last_sent_t, self.last_reasons = sent, now, reasons
-        self.stream.sent += 1
-        self.stream.clipped += bool(reasons)
-        self.stream.holds += not fresh
+        self.stream.count(bool(reasons), cmd is not None)
         if self.log is not None:
             self.log.write(
                 "setpoint",
@@ -252,7 +212,7 @@ class ArmRuntime(FaultScope):
                 sent={"v_cam_m_s": sent.v_m_s, "w_cam_rad_s": sent.w_rad_s},
                 reasons=list(reasons),
                 clipped=bool(reasons),
-                source=source,
+                source=str(source),
                 seq=self._seq - 1,
                 dt_s=dt,
             )
@@ -325,9 +285,9 @@ class ArmRuntime(FaultScope):
         if self.link_lost:
             return "link lost: nothing sent"
         self.clear_abort()
-        self.hold("safe_end")
+        self.hold(CommandSource.SAFE_END)
         await self.feed.later(2, timeout_s=0.5)
-        self.hold("safe_end")
+        self.hold(CommandSource.SAFE_END)
         return "stopped"
 
     async def outcome(self) -> dict[str, Any] | None:
@@ -339,20 +299,7 @@ class ArmRuntime(FaultScope):
         judge = self.link.judge()
         return None if judge is None else dict(judge)
 
-    # --- the tasks ------------------------------------------------------------------------
-    async def _twist_stream(self) -> None:
-        period = 1.0 / self.config.twist_rate_hz
-        next_wall = self._wall() + period
-        while True:
-            delay = next_wall - self._wall()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            now_wall = self._wall()
-            next_wall += period
-            if next_wall < now_wall:  # after a stall, resume instead of bursting
-                next_wall = now_wall + period
-            self._send_one()
-
+    # --- the core's hooks ----------------------------------------------------------------
     def _kick(self) -> None:
         """Lockstep, at the start: acknowledge the newest frame the agent announced (its
         state's ``frame_index``). The simulator waits for that ack; the frame itself may
@@ -367,72 +314,37 @@ class ArmRuntime(FaultScope):
         self.link.ack(newest)
         self.kicks += 1
 
-    async def _watchdog(self) -> None:
-        cfg = self.config
-        next_telemetry = self._wall()
-        while True:
-            await asyncio.sleep(cfg.watchdog_period_s)
-            self._log_telemetry(next_telemetry)
-            if self._wall() >= next_telemetry:
-                next_telemetry = self._wall() + cfg.telemetry_log_period_s
-            if not self._engaged:
-                continue
-            state_age = self.link.state_age_s()
-            if state_age > cfg.link_lost_s and not self.link_lost:
-                self.link_lost = True
-                f = LinkLost(
-                    "link_lost", f"no arm state for {state_age:.2f} s (limit {cfg.link_lost_s} s)"
-                )
-                self.faults.append(f)
-                if self.log is not None:
-                    self.log.fault(str(f))
-                self.abort(str(f))
-                raise f
-            stale, why = self.camera_stale()
-            self.camera_fault = self._flag(
-                self.camera_fault, stale, why, "camera_stale", "wrist frame"
-            )
-            self.state_fault = self._flag(
-                self.state_fault,
-                state_age > cfg.state_stale_s,
-                f"no arm state for {state_age:.2f} s (limit {cfg.state_stale_s} s)",
-                "state_stale",
-                "arm state",
-            )
-            await self.feed.block(self.camera_fault)  # no frame handed out while stale
+    def _before_run(self) -> None:
+        self._kick()
 
-    def camera_stale(self) -> tuple[bool, str]:
-        """(stale?, why) on the configured clock (see ``ArmRuntimeConfig.camera_stale_clock``)."""
-        cfg = self.config
-        wall_age = self.camera.age_s()
-        frame = self.feed.latest
-        if cfg.camera_stale_clock == "sim" and frame is not None and self.link.state() is not None:
-            if wall_age > cfg.camera_stale_backstop_s:
-                return (
-                    True,
-                    f"no wrist frame for {wall_age:.2f} s of wall time (backstop {cfg.camera_stale_backstop_s} s)",
-                )
-            sim_age = self.now() - frame.stamp_s
-            return sim_age > cfg.camera_stale_s, (
-                f"no wrist frame for {sim_age:.2f} s of sim time (limit {cfg.camera_stale_s} s)"
-            )
-        return wall_age > cfg.camera_stale_s, (
-            f"no wrist frame for {wall_age:.2f} s (limit {cfg.camera_stale_s} s)"
-        )
+    def _pump(self) -> Any:
+        return self.feed.pump(lambda: self._stopping, self.fault, self._event)
 
-    def _flag(self, flagged: bool, stale: bool, why: str, kind: str, what: str) -> bool:
-        if stale and not flagged:
-            self.hold(kind)
-            self.fault(kind, why)
-        elif not stale and flagged:
-            self._event(f"{what} back")
-        return stale
+    def _mission_ending(self) -> None:
+        if not self.link_lost:
+            self.hold(CommandSource.HOLD)  # the last word is a stop
 
-    def _log_telemetry(self, due_wall: float) -> None:
-        st = self.link.state()
-        if self.log is None or st is None or self._wall() < due_wall:
+    async def _watch(self) -> None:
+        if not self._engaged:
             return
-        self.log.write(
+        cfg = self.config
+        state_age = self.link.state_age_s()
+        self._check_link(state_age, cfg.link_lost_s, "arm state")
+        await self._watch_camera()
+        self.state_fault = self._flag(
+            self.state_fault,
+            state_age > cfg.state_stale_s,
+            f"no arm state for {state_age:.2f} s (limit {cfg.state_stale_s} s)",
+            CommandSource.STATE_STALE,
+            "arm state",
+        )
+        await self.feed.block(self.camera_fault)  # no frame handed out while stale
+
+    def _log_telemetry(self, flightlog: FlightLog) -> None:
+        st = self.link.state()
+        if st is None:
+            return
+        flightlog.write(
             "telemetry",
             t_s=st.t_s,
             T_base_cam=st.T_base_cam,
@@ -440,36 +352,3 @@ class ArmRuntime(FaultScope):
             stopped=st.stopped,
             safety=st.raw.get("safety", []),
         )
-
-    async def run(self, main: Callable[[ArmRuntime], Awaitable[T]]) -> T:
-        """Run ``main(self)`` with the stream, the watchdog and the camera pump beside it."""
-        result: list[T] = []
-
-        async def body() -> None:
-            try:
-                result.append(await main(self))
-            finally:
-                self._stopping = True
-                if not self.link_lost:
-                    self.hold("hold")  # the last word is a stop
-                for task in (stream, dog, pump):
-                    task.cancel()
-
-        self._kick()
-        try:
-            async with TaskGroup() as tg:
-                stream = tg.create_task(self._twist_stream(), name="twist-stream")
-                dog = tg.create_task(self._watchdog(), name="watchdog")
-                pump = tg.create_task(
-                    self.feed.pump(lambda: self._stopping, self.fault, self._event),
-                    name="camera-pump",
-                )
-                tg.create_task(body(), name="mission")
-        except BaseExceptionGroup as group:
-            raise first_error(group) from None
-        return result[0]
-
-    def _event(self, message: str) -> None:
-        if self.log is not None:
-            self.log.event(message)
-        log.info("%s", message)

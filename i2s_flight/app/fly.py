@@ -310,17 +310,27 @@ async def _fly_async(
     from i2s_flight.autopilot import open_autopilot
     from i2s_flight.autopilot.base import AutopilotError
     from i2s_flight.foresight.base import warm_up
+    from i2s_flight.frame_clock import FrameClock, TickClock, WallClock
     from i2s_flight.link.config import ZenohSettings, open_session
     from mission_skills.skill import SkillContext
 
-    clock: list[Any] = [None]  # the log runs on the autopilot's (sim) time once connected
+    log_clock: list[Any] = [None]  # the log runs on the autopilot's (sim) time once connected
     # Opening creates the file and starts the log's writer thread: in a thread.
-    flightlog = await asyncio.to_thread(run.open_log, clock=lambda: clock[0]() if clock[0] else 0.0)
+    flightlog = await asyncio.to_thread(
+        run.open_log, clock=lambda: log_clock[0]() if log_clock[0] else 0.0
+    )
     session = None
-    ap_options = {"signing": signing} if signing is not None else {}
+    ap_options: dict[str, Any] = {"signing": signing} if signing is not None else {}
+    # The flight's clock, handed to the autopilot (its waits) and read by the runtime.
+    # Deterministic: imagining takes no sim time there, the simulator (and its camera)
+    # waits for it, so the wall backstops must outlast the longest subgoal allowed.
+    backstop_s = max(60.0, foresight_timeout_s(mission) + 30.0)
+    clock: TickClock = (
+        FrameClock(stall_s=backstop_s, settle_s=backstop_s) if opts.deterministic else WallClock()
+    )
     # Building loads the backend's MAVLink dialect (0.1 s of imports): in a thread.
     ap = await asyncio.to_thread(
-        open_autopilot, opts.autopilot or mission.vehicle.autopilot, url, **ap_options
+        open_autopilot, opts.autopilot or mission.vehicle.autopilot, url, clock=clock, **ap_options
     )
     camera = foresight = None
     try:
@@ -368,19 +378,12 @@ async def _fly_async(
             else RuntimeConfig()
         )
         if opts.deterministic:
-            # Imagining takes no sim time there: the simulator (and its camera) waits for
-            # it, so the wall backstops must outlast the longest subgoal allowed.
-            backstop_s = max(60.0, foresight_timeout_s(mission) + 30.0)
-            runtime_cfg = RuntimeConfig(
-                frame_clock=True,
-                camera_stale_backstop_s=backstop_s,
-                frame_settle_s=backstop_s,
-            )
+            runtime_cfg = RuntimeConfig(camera_stale_backstop_s=backstop_s)
         T_body_cam = mount_of(mission.camera).T_body_cam
         rt = FlightRuntime(
             ap, camera, mission.limits, flightlog, runtime_cfg, T_body_cam=T_body_cam
         )
-        clock[0] = rt.now
+        log_clock[0] = rt.now
 
         def on_progress(**kw: Any) -> None:
             t = ap.telemetry()
@@ -424,7 +427,7 @@ async def _fly_async(
             "report": report.to_json(),
             "faults": [str(f) for f in rt.faults],
             "setpoints_sent": rt.stream.sent,
-            **_frame_clock_report(rt),
+            **_frame_clock_report(clock, rt),
         }, (EXIT_OK if report.ok else EXIT_FAILED)
     except LinkLost as e:
         flightlog.fault(f"link lost: {e}")
@@ -446,14 +449,16 @@ async def _fly_async(
         await asyncio.to_thread(flightlog.close)  # drains the writer thread, fsyncs
 
 
-def _frame_clock_report(rt: Any) -> dict[str, Any]:
+def _frame_clock_report(clock: Any, rt: Any) -> dict[str, Any]:
     """How well a deterministic flight kept to its frames (all zero: reproducible)."""
-    if rt.frames is None:
+    from i2s_flight.frame_clock import FrameClock
+
+    if not isinstance(clock, FrameClock):
         return {}
     return {
         "frame_clock": {
-            "frames": rt.frames.ticks,
-            "unsettled": rt.frames.unsettled,
+            "frames": clock.ticks,
+            "unsettled": clock.unsettled,
             "telemetry_sync_misses": rt.telemetry_sync_misses,
         }
     }

@@ -255,6 +255,10 @@ class Autopilot(Protocol):
     """
 
     name: str
+    #: What every wait for the vehicle runs on (its polls and timeouts): a
+    #: :class:`~i2s_flight.frame_clock.WallClock` unless the app handed another clock to
+    #: the backend at construction (``clock=``); the runtime reads its timing here too.
+    clock: TickClock
 
     async def connect(self, timeout_s: float = 10.0) -> None:
         """Open the link and wait for the first autopilot HEARTBEAT (ConnectionTimeout)."""

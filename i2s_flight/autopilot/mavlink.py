@@ -77,6 +77,8 @@ class MavlinkAutopilot(MavlinkReceiver, MavlinkCommands):
     or replayed is dropped (counted in :attr:`signing_refused`, logged every 5 s at most).
     Sending has its own ``MAVLink`` object: the reader thread moves the receiving one's
     timestamp, which must never race the timestamp we sign with.
+
+    ``clock``: what the waits run on (``Autopilot.clock``; default the wall).
     """
 
     name = "mavlink"
@@ -93,6 +95,7 @@ class MavlinkAutopilot(MavlinkReceiver, MavlinkCommands):
         command_timeout_s: float = 0.5,
         command_attempts: int = 3,
         signing: SigningKey | None = None,
+        clock: TickClock | None = None,
     ) -> None:
         self.url = parse_url(url)
         self._signing_key = signing
@@ -132,9 +135,9 @@ class MavlinkAutopilot(MavlinkReceiver, MavlinkCommands):
         self._param_waiters: dict[str, asyncio.Future[Any]] = {}
         self._t0 = time.monotonic()
         self._closed = False
-        # What waits for a state run on; a runtime on a deterministic lockstep SITL sets
-        # its frame clock here for the flight (i2s_flight.frame_clock).
-        self.clock: TickClock = WallClock()
+        # What waits for a state run on (Autopilot.clock): the app's clock for the flight,
+        # a frame clock on a deterministic lockstep SITL (i2s_flight.frame_clock).
+        self.clock: TickClock = clock if clock is not None else WallClock()
 
         # Vehicle state, written only on the loop thread.
         self._stamp_s = math.nan

@@ -56,6 +56,7 @@ from i2s_flight.autopilot.base import (
 )
 from i2s_flight.autopilot.origin import PositionOrigin
 from i2s_flight.autopilot.url import ConnectionUrl, parse_url
+from i2s_flight.frame_clock import TickClock, WallClock
 from i2s_flight.types import BodyVelocityCommand
 
 log = logging.getLogger(__name__)
@@ -122,7 +123,16 @@ class MavsdkAutopilot:
         *,
         component_type: ComponentType = ComponentType.GROUND_STATION,
         signing: Any = None,
+        clock: TickClock | None = None,
     ) -> None:
+        if clock is not None and clock.frame_driven:
+            # Its proof-of-life stream and MAVSDK's own waits run on the wall: on a frame
+            # clock the simulator would wait for frames nobody acknowledges.
+            raise ValueError(
+                "autopilot backend 'mavsdk': cannot wait on a frame clock (--deterministic); "
+                "use autopilot: mavlink"
+            )
+        self.clock: TickClock = clock if clock is not None else WallClock()
         if signing is not None:
             # MAVSDK 4.1's Python API (Mavsdk, Configuration, the plugins) and libcmavsdk
             # have no MAVLink 2 signing: nothing takes a key, so nothing would be signed.

@@ -22,6 +22,7 @@ from i2s_flight.app.runtime import Aborted, FlightRuntime, RuntimeConfig
 from i2s_flight.autopilot import Autopilot, open_autopilot
 from i2s_flight.camera import CAMERAS
 from i2s_flight.camera.replay import write_recording
+from i2s_flight.frame_clock import WallClock
 from i2s_flight.safety import SafetyLimits
 from i2s_flight.types import BodyVelocityCommand, Frame, Intrinsics
 from sitl.sim import Simulator
@@ -323,6 +324,8 @@ def test_runtime_config_refuses_bad_values_naming_the_field(field: str, value: f
 class _Clock:
     """The two clocks the staleness check reads: the autopilot's and the camera's wall age."""
 
+    clock = WallClock()  # Autopilot.clock
+
     def __init__(self) -> None:
         self.sim_s = 0.0
         self.wall_age_s = 0.0
@@ -344,18 +347,18 @@ def test_lockstep_staleness_is_judged_on_the_sim_clock_with_a_wall_backstop() ->
     rt._frame = Frame(rgb=np.zeros((8, 8, 3), np.uint8), stamp_s=20.0, intrinsics=K, index=7)
     # A starved CPU: 3 s of wall time without a frame, but the simulation stood still too.
     clock.sim_s, clock.wall_age_s = 20.1, 3.0
-    assert rt._camera_stale() == (False, "no frame for 0.10 s of sim time (limit 0.5 s)")
+    assert rt.camera_stale() == (False, "no frame for 0.10 s of sim time (limit 0.5 s)")
     # The camera stopped while the simulation ran on: stale in sim time.
     clock.sim_s, clock.wall_age_s = 20.6, 0.2
-    stale, why = rt._camera_stale()
+    stale, why = rt.camera_stale()
     assert stale and "0.60 s of sim time" in why
     # The simulator froze altogether: the wall backstop.
     clock.sim_s, clock.wall_age_s = 20.1, 10.5
-    stale, why = rt._camera_stale()
+    stale, why = rt.camera_stale()
     assert stale and "backstop" in why
     # The default stays on the wall clock.
     wall = FlightRuntime(clock, clock, SafetyLimits())  # type: ignore[arg-type]
     clock.wall_age_s = 0.6
-    assert wall._camera_stale()[0]
+    assert wall.camera_stale()[0]
     with pytest.raises(ValueError, match="camera_stale_clock"):
         RuntimeConfig(camera_stale_clock="gps")

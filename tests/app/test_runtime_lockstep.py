@@ -2,7 +2,7 @@
 let the simulator run. MAVLink instances 160-161, Zenoh TCP 17830-17831.
 
 A skill that reads every frame and acknowledges it at once (``frame_done``) lets a lockstep
-simulator run as fast as it renders. With ``RuntimeConfig.lockstep_real_time`` the runtime
+simulator run as fast as it renders. On a ``LockstepClock`` (the autopilot's) the runtime
 holds each acknowledgement until the wall clock has caught up, so the autopilot's sim-time
 timers see the wall-clock setpoint stream at its real rate (what the soak needs).
 """
@@ -14,8 +14,9 @@ from types import SimpleNamespace
 
 import pytest
 
-from i2s_flight.app.runtime import FlightRuntime, RuntimeConfig
+from i2s_flight.app.runtime import FlightRuntime
 from i2s_flight.camera import CAMERAS
+from i2s_flight.frame_clock import LockstepClock, WallClock
 from i2s_flight.safety import SafetyLimits
 from sitl.camera import CameraSpec
 from sitl.sim import SimConfig, Simulator
@@ -51,13 +52,11 @@ async def _sim_speed(instance: int, port: int, real_time: bool, wrap: bool) -> f
             lockstep=True,
         )
         camera = DropoutCamera(cam, FaultSwitch()) if wrap else cam
-        autopilot = SimpleNamespace(telemetry=lambda: SimpleNamespace(stamp_s=0.0))
-        rt = FlightRuntime(
-            autopilot,  # type: ignore[arg-type]
-            camera,
-            SafetyLimits(),
-            config=RuntimeConfig(lockstep_real_time=real_time),
+        autopilot = SimpleNamespace(
+            telemetry=lambda: SimpleNamespace(stamp_s=0.0),
+            clock=LockstepClock() if real_time else WallClock(),  # paced, or not
         )
+        rt = FlightRuntime(autopilot, camera, SafetyLimits())  # type: ignore[arg-type]
         loop = asyncio.get_running_loop()
         stamps, walls = [], []
         async with camera:
