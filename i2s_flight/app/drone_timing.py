@@ -30,8 +30,9 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from i2s_flight.camera.base import Camera, CameraError, CameraTimeout
+from i2s_flight.camera.base import Camera, CameraTimeout
 from i2s_flight.frame_clock import FrameClock, TickClock
+from i2s_flight.robot.frame_feed import pump_frames
 from i2s_flight.types import Frame
 
 if TYPE_CHECKING:
@@ -249,34 +250,8 @@ async def camera_pump(rt: FlightRuntime) -> None:
     """The newest frame for the skills, each handed to the timing's step."""
     camera = rt.camera
     assert camera is not None
-    while not rt._stopping:  # a flag too: some awaits swallow a cancel on Python < 3.12
-        try:
-            async for frame in camera.frames(timeout_s=1.0):
-                await rt.timing.on_frame(camera, frame)
-                if rt._stopping:
-                    return
-        except CameraTimeout:
-            continue  # the watchdog reports staleness; keep listening
-        except CameraError as e:
-            rt.fault("camera_error", str(e))
-            await asyncio.sleep(0.2)
-            continue
-        # frames() ended: the camera was closed or a finite source ran out. Looping on
-        # would spin without ever yielding to the loop; the watchdog reports the staleness.
-        rt._event("camera ended: no more frames")
-        return
 
+    async def on_frame(frame: Frame) -> None:
+        await rt.timing.on_frame(camera, frame)
 
-class FrameConsumer:
-    """``with rt.consume_frames():`` - frames are acknowledged by the consumer, not the pump."""
-
-    def __init__(self, rt: FlightRuntime) -> None:
-        self.rt = rt
-
-    def __enter__(self) -> FrameConsumer:
-        self.rt._consumers += 1
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.rt._consumers -= 1
-        self.rt._ack_pacer.reset()
+    await pump_frames(camera, on_frame, lambda: rt._stopping, rt.fault, rt._event)

@@ -31,15 +31,15 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import Callable
-from contextlib import AbstractContextManager
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from i2s_flight.app.ack_pacer import AckPacer
-from i2s_flight.app.drone_timing import FrameConsumer, camera_pump, timing_for
+from i2s_flight.app.drone_timing import camera_pump, timing_for
 
 # FlightFault, LinkLost and Aborted are part of this module's API (re-exported).
 from i2s_flight.app.fault_scope import Aborted as Aborted
@@ -271,9 +271,15 @@ class FlightRuntime(RuntimeCore[BodyVelocityCommand]):
         if self.camera is not None:
             self.timing.frame_done(self.camera, frame)
 
-    def consume_frames(self) -> AbstractContextManager[Any]:
+    @contextmanager
+    def consume_frames(self) -> Iterator[None]:
         """``with rt.consume_frames():`` - frames are acknowledged by the consumer, not the pump."""
-        return FrameConsumer(self)
+        self._consumers += 1
+        try:
+            yield
+        finally:
+            self._consumers -= 1
+            self._ack_pacer.reset()  # the next unread frame starts pacing afresh
 
     def _pump(self) -> Any:
         return None if self.camera is None else camera_pump(self)

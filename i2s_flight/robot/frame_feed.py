@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 from i2s_flight.camera.base import Camera, CameraError, CameraTimeout
@@ -89,27 +89,45 @@ class FrameFeed:
         event: Callable[[str], None],
     ) -> None:
         """Hand the camera's frames to the skills until ``stopping()``."""
-        while not stopping():
-            try:
-                async for frame in self.camera.frames(timeout_s=1.0):
-                    if frame.index < self.first_frame_index:
-                        self.done(frame)  # an earlier episode's: only let the sim go on
-                        continue
-                    async with self._cond:
-                        self._frame = frame
-                        self._cond.notify_all()
-                    if self.consumers == 0:
-                        self.done(frame)
-                    if stopping():
-                        return
-            except CameraTimeout:
-                continue  # the watchdog reports staleness
-            except CameraError as e:
-                fault("camera_error", str(e))
-                await asyncio.sleep(0.2)
-                continue
-            event("camera ended: no more frames")
+        await pump_frames(self.camera, self._on_frame, stopping, fault, event)
+
+    async def _on_frame(self, frame: Frame) -> None:
+        if frame.index < self.first_frame_index:
+            self.done(frame)  # an earlier episode's: only let the sim go on
             return
+        async with self._cond:
+            self._frame = frame
+            self._cond.notify_all()
+        if self.consumers == 0:
+            self.done(frame)
+
+
+async def pump_frames(
+    camera: Camera,
+    on_frame: Callable[[Frame], Awaitable[None]],
+    stopping: Callable[[], bool],
+    fault: Callable[[str, str], Any],
+    event: Callable[[str], None],
+) -> None:
+    """Every frame of ``camera`` to ``on_frame`` until ``stopping()`` (a flag too: some
+    awaits swallow a cancel on Python < 3.12); a camera error is a fault, a timeout is
+    the watchdog's to report. The pump of every robot's runtime."""
+    while not stopping():
+        try:
+            async for frame in camera.frames(timeout_s=1.0):
+                await on_frame(frame)
+                if stopping():
+                    return
+        except CameraTimeout:
+            continue  # the watchdog reports staleness; keep listening
+        except CameraError as e:
+            fault("camera_error", str(e))
+            await asyncio.sleep(0.2)
+            continue
+        # frames() ended: the camera was closed or a finite source ran out. Looping on
+        # would spin without ever yielding to the loop; the watchdog reports the staleness.
+        event("camera ended: no more frames")
+        return
 
 
 class _Consumer:
