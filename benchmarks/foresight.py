@@ -8,7 +8,7 @@ a 50 Hz setpoint stream on the same machine.
    and step count (10, 25, 50), after one warm-up call. On the CPU, and on CUDA too when
    there is a GPU (float16 there). A random model costs what a trained one does.
 2. **Jitter.** An asyncio ticker on an absolute 50 Hz schedule, as the runtime's setpoint
-   stream (``FlightRuntime._setpoint_stream``) runs: ``|interval - period|`` between ticks
+   stream (``RuntimeCore._command_stream``) runs: ``|interval - period|`` between ticks
    (median, p99, max) and the ticks later than 1.5 periods, for ``--seconds`` idle and
    for ``--seconds`` while the backend imagines back to back in its worker thread (the
    largest size, 256 px by default, 25 steps, CPU).

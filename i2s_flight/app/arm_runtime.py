@@ -78,7 +78,7 @@ class ArmRuntime(RuntimeCore[tuple[Twist, str]]):
     """
 
     stream_name = "twist-stream"
-    camera_what = "wrist frame"
+    camera_what = camera_name = "wrist frame"
 
     def __init__(
         self,

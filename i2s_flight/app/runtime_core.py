@@ -105,6 +105,7 @@ class RuntimeCore(FaultScope, ABC, Generic[C]):
     camera: Camera | None
     stream_name = "command-stream"  # the stream task's name
     camera_what = "frame"  # what the camera's frames are called in fault texts
+    camera_name = "camera"  # and the camera, in the event when it is back
 
     def _init_core(
         self,
@@ -261,7 +262,7 @@ class RuntimeCore(FaultScope, ABC, Generic[C]):
             return False
         stale, why = self.camera_stale()
         was = self.camera_fault
-        self.camera_fault = self._flag(was, stale, why, "camera_stale", self.camera_what)
+        self.camera_fault = self._flag(was, stale, why, "camera_stale", self.camera_name)
         return self.camera_fault and not was
 
     def camera_stale(self) -> tuple[bool, str]:

@@ -82,7 +82,7 @@ async def test_a_skills_acknowledgements_run_free_by_default() -> None:
 
 
 @pytest.mark.timeout(60)
-async def test_lockstep_real_time_holds_the_sim_to_the_wall_via_the_soak_camera() -> None:
+async def test_a_paced_lockstep_clock_holds_the_sim_to_the_wall_via_the_soak_camera() -> None:
     # Through the soak's drop-out wrapper, which once hid the camera's lockstep flag.
     speed = await _sim_speed(161, 17831, real_time=True, wrap=True)
     print(f"paced lockstep: {speed:.2f}x")
