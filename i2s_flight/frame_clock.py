@@ -9,7 +9,8 @@ there, so the autopilot's waits and the runtime's timing can never disagree:
 - :class:`LockstepClock`: the wall too, against a lockstep simulator whose frames the
   runtime acknowledges no faster than the wall clock (*paced*): the autopilot's sim-time
   timers (offboard loss: 1 s) then see the wall-clock setpoint stream at its real rate.
-- :class:`FrameClock`: time moves only when the runtime's camera pump *advances* it to a
+- :class:`FrameClock` (in a flight, inside a :class:`DeterministicClock`, which runs on the
+  wall until the runtime's pump drives it): time moves only when the runtime's camera pump *advances* it to a
   frame's stamp. A waiting task *parks*; the pump wakes every parked task, waits until
   each has parked again (or finished), then sends the setpoint and acknowledges the
   frame, and only then does the simulator step on. Every decision is therefore taken at
@@ -42,7 +43,9 @@ class TickClock(Protocol):
     """What waits run on. ``frame_driven``: time moves only on frames (deterministic).
     ``paced``: a lockstep simulator's frames are acknowledged no faster than the wall."""
 
-    frame_driven: bool
+    @property
+    def frame_driven(self) -> bool: ...
+
     paced: bool
 
     def now_s(self) -> float: ...
@@ -229,3 +232,40 @@ class FrameClock:
             self._parked.pop(task, None)
             self._parents.pop(task, None)
         self._check_settled()
+
+
+class DeterministicClock:
+    """The clock of a deterministic flight, handed to the autopilot at construction: the
+    wall until a runtime drives it by frames (:meth:`drive`: connecting and waiting for the
+    estimator come before the camera pump moves time), the :class:`FrameClock` while it
+    does, the wall again once it lets go (:meth:`release`)."""
+
+    paced = False
+
+    def __init__(self, frames: FrameClock) -> None:
+        self.frames = frames
+        self._wall = WallClock()
+        self._now: TickClock = self._wall
+
+    @property
+    def frame_driven(self) -> bool:
+        return self._now.frame_driven
+
+    def drive(self) -> None:
+        """A runtime's camera pump moves time from now on (it advances :attr:`frames`)."""
+        self._now = self.frames
+
+    def release(self) -> None:
+        self._now = self._wall
+
+    def now_s(self) -> float:
+        return self._now.now_s()
+
+    async def tick(self, period_s: float) -> None:
+        await self._now.tick(period_s)
+
+    async def sleep(self, duration_s: float) -> None:
+        await self._now.sleep(duration_s)
+
+    def repeat(self, callback: Callable[[], None], period_s: float) -> Repeating:
+        return self._now.repeat(callback, period_s)

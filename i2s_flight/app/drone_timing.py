@@ -13,8 +13,8 @@ its frames and their acknowledgements go through the strategy:
   watchdog run on the wall while the autopilot's timers (offboard loss: 1 s) run on sim
   time; a servo faster than real time let the sim run 4-15x, a few setpoints per
   simulated second, and lossy links then tripped the offboard-loss failsafe (the soak).
-- :class:`FrameTiming` (a ``FrameClock``, a deterministic lockstep SITL only): the whole
-  flight runs on the simulator's frames (:mod:`i2s_flight.frame_clock`). For each frame the
+- :class:`FrameTiming` (a ``DeterministicClock``, a deterministic lockstep SITL only): the
+  whole flight (from the mission's start to its end) runs on the simulator's frames (:mod:`i2s_flight.frame_clock`). For each frame the
   camera pump waits until the autopilot's telemetry has reached the frame's stamp, wakes
   every waiting skill, lets each take its decision and wait again, sends the one governed
   setpoint for that frame, and only then acknowledges the frame. The wall-clock stream
@@ -31,7 +31,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from i2s_flight.camera.base import Camera, CameraTimeout
-from i2s_flight.frame_clock import FrameClock, TickClock
+from i2s_flight.frame_clock import DeterministicClock, TickClock
 from i2s_flight.robot.frame_feed import pump_frames
 from i2s_flight.types import Frame
 
@@ -45,6 +45,7 @@ class WallTiming:
     """A ``WallClock``'s timing (module docstring)."""
 
     streams_on_wall = True
+    frame_clocked = False
 
     def __init__(self, rt: FlightRuntime) -> None:
         self.rt = rt
@@ -150,15 +151,17 @@ class FrameTiming(WallTiming):
     """A ``FrameClock``'s timing (module docstring)."""
 
     streams_on_wall = False  # the frame pump sends one setpoint per frame
+    frame_clocked = True
 
-    def __init__(self, rt: FlightRuntime, frames: FrameClock) -> None:
+    def __init__(self, rt: FlightRuntime, clock: DeterministicClock) -> None:
         if rt.camera is None or not getattr(rt.camera, "lockstep", False):
             raise ValueError(
                 "a frame clock (--deterministic) needs a lockstep camera (the frames are the "
                 f"clock), got {type(rt.camera).__name__ if rt.camera else None}"
             )
         super().__init__(rt)
-        self.frames = frames
+        self.clock = clock
+        self.frames = clock.frames
 
     def frame_s(self) -> float:
         return self.frames.now_s()
@@ -173,10 +176,12 @@ class FrameTiming(WallTiming):
         self.frames.delegate(task)
 
     def join(self, mission: asyncio.Task[None]) -> None:
-        self.frames.join(mission)
+        self.clock.drive()  # the autopilot's waits too: from now on the pump moves time
+        self.frames.join(mission)  # before the pump's first frame
 
     def leave(self) -> None:
         self.frames.leave()
+        self.clock.release()  # closing waits on the wall again
 
     def camera_too_old(self) -> bool:
         return False  # frames are the clock: only the watchdog's backstop judges
@@ -235,7 +240,7 @@ class FrameTiming(WallTiming):
 
 def timing_for(rt: FlightRuntime, clock: TickClock) -> WallTiming:
     """The timing of the autopilot's clock: the one place the runtime asks which it is."""
-    if isinstance(clock, FrameClock):
+    if isinstance(clock, DeterministicClock):
         return FrameTiming(rt, clock)
     return PacedTiming(rt) if clock.paced else WallTiming(rt)
 

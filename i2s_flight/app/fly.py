@@ -310,7 +310,7 @@ async def _fly_async(
     from i2s_flight.autopilot import open_autopilot
     from i2s_flight.autopilot.base import AutopilotError
     from i2s_flight.foresight.base import warm_up
-    from i2s_flight.frame_clock import FrameClock, TickClock, WallClock
+    from i2s_flight.frame_clock import DeterministicClock, FrameClock, TickClock, WallClock
     from i2s_flight.link.config import ZenohSettings, open_session
     from mission_skills.skill import SkillContext
 
@@ -326,7 +326,9 @@ async def _fly_async(
     # waits for it, so the wall backstops must outlast the longest subgoal allowed.
     backstop_s = max(60.0, foresight_timeout_s(mission) + 30.0)
     clock: TickClock = (
-        FrameClock(stall_s=backstop_s, settle_s=backstop_s) if opts.deterministic else WallClock()
+        DeterministicClock(FrameClock(stall_s=backstop_s, settle_s=backstop_s))
+        if opts.deterministic
+        else WallClock()
     )
     # Building loads the backend's MAVLink dialect (0.1 s of imports): in a thread.
     ap = await asyncio.to_thread(
@@ -451,14 +453,14 @@ async def _fly_async(
 
 def _frame_clock_report(clock: Any, rt: Any) -> dict[str, Any]:
     """How well a deterministic flight kept to its frames (all zero: reproducible)."""
-    from i2s_flight.frame_clock import FrameClock
+    from i2s_flight.frame_clock import DeterministicClock
 
-    if not isinstance(clock, FrameClock):
+    if not isinstance(clock, DeterministicClock):
         return {}
     return {
         "frame_clock": {
-            "frames": clock.ticks,
-            "unsettled": clock.unsettled,
+            "frames": clock.frames.ticks,
+            "unsettled": clock.frames.unsettled,
             "telemetry_sync_misses": rt.telemetry_sync_misses,
         }
     }

@@ -20,7 +20,7 @@ clock, since a dead simulator stops its own clock too; durations inside skills u
 
 Time: the clock the app handed the autopilot at construction (``Autopilot.clock``) is the
 flight's: the wall, a paced lockstep SITL (``LockstepClock``) or a deterministic lockstep
-SITL's frames (``FrameClock``). The runtime takes its timing from it, one strategy object
+SITL's frames (``DeterministicClock``). The runtime takes its timing from it, one strategy object
 (:func:`~i2s_flight.app.drone_timing.timing_for`), so the autopilot's waits and the
 runtime's can never disagree.
 """
@@ -118,7 +118,7 @@ class FlightRuntime(RuntimeCore[BodyVelocityCommand]):
     @property
     def frame_clocked(self) -> bool:
         """The flight runs on the simulator's frames (a deterministic lockstep SITL)."""
-        return self.autopilot.clock.frame_driven
+        return self.timing.frame_clocked
 
     # --- time -------------------------------------------------------------------------
     def now(self) -> float:

@@ -20,7 +20,7 @@ import pytest
 from i2s_flight.app.flightlog import FlightLog, read_log
 from i2s_flight.app.runtime import FlightRuntime, RuntimeConfig
 from i2s_flight.autopilot import Telemetry, open_autopilot
-from i2s_flight.frame_clock import FrameClock, TickClock, WallClock
+from i2s_flight.frame_clock import DeterministicClock, FrameClock, TickClock, WallClock
 from i2s_flight.safety import SafetyLimits, govern
 from i2s_flight.types import BodyVelocityCommand, Frame, Intrinsics
 from sitl.sim import Simulator
@@ -189,7 +189,7 @@ def test_on_the_wall_an_old_position_makes_the_governor_hold_despite_heartbeats(
 
 @pytest.mark.parametrize("frame_clock", [False, True], ids=["sim-camera-clock", "frame-clock"])
 def test_in_lockstep_the_position_ages_in_sim_time_with_a_wall_backstop(frame_clock: bool) -> None:
-    v = _Vehicle(FrameClock(stall_s=10.0) if frame_clock else None)
+    v = _Vehicle(DeterministicClock(FrameClock(stall_s=10.0)) if frame_clock else None)
     cfg = (
         RuntimeConfig(camera_stale_backstop_s=10.0)
         if frame_clock

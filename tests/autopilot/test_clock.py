@@ -4,10 +4,13 @@ that cannot wait on a frame clock says so when it is built, before any I/O."""
 
 from __future__ import annotations
 
+import asyncio
+import math
+
 import pytest
 
 from i2s_flight.autopilot import Autopilot, open_autopilot
-from i2s_flight.frame_clock import FrameClock, LockstepClock, WallClock
+from i2s_flight.frame_clock import DeterministicClock, FrameClock, LockstepClock, WallClock
 
 
 @pytest.mark.parametrize("backend", ["mavlink", "mavsdk"])
@@ -26,3 +29,20 @@ def test_the_mavlink_backend_takes_a_frame_clock_and_mavsdk_refuses_one() -> Non
     assert open_autopilot("mavlink", "udpin://0.0.0.0:14540", clock=frames).clock is frames
     with pytest.raises(ValueError, match="mavsdk.*frame clock.*autopilot: mavlink"):
         open_autopilot("mavsdk", "udpin://0.0.0.0:14540", clock=frames)
+
+
+async def test_a_deterministic_clock_is_the_wall_until_a_runtime_drives_it() -> None:
+    """Connecting and waiting for the estimator come before the camera pump moves time."""
+    clock = DeterministicClock(FrameClock(stall_s=5.0))
+    assert not clock.frame_driven and clock.now_s() == pytest.approx(WallClock().now_s(), abs=1)
+    await asyncio.wait_for(clock.tick(0.01), 1.0)  # the wall: no frame needed
+    clock.drive()
+    assert clock.frame_driven and math.isnan(clock.now_s())
+    parked = asyncio.create_task(clock.tick(0.01))
+    await asyncio.sleep(0.05)
+    assert not parked.done()  # waits for a frame now
+    await clock.frames.advance(3.0)
+    await asyncio.wait_for(parked, 1.0)
+    assert clock.now_s() == 3.0
+    clock.release()
+    assert not clock.frame_driven and clock.now_s() > 3.0
