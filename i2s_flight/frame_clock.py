@@ -1,10 +1,16 @@
-"""The clocks the app's waits run on: the wall, or a deterministic lockstep simulator's frames.
+"""The clocks the app's waits run on: the wall, a paced lockstep simulator, or its frames.
 
 Every wait that needs the vehicle to move on (a skill's refresh tick, a sleep, waiting for
-a state in the autopilot) goes through a clock:
+a state in the autopilot) goes through a clock. The app builds one clock for a flight and
+hands it to the autopilot at construction (``Autopilot.clock``); the runtime reads it
+there, so the autopilot's waits and the runtime's timing can never disagree:
 
 - :class:`WallClock`: ``asyncio.sleep``; what a real vehicle needs.
-- :class:`FrameClock`: time moves only when the runtime's camera pump *advances* it to a
+- :class:`LockstepClock`: the wall too, against a lockstep simulator whose frames the
+  runtime acknowledges no faster than the wall clock (*paced*): the autopilot's sim-time
+  timers (offboard loss: 1 s) then see the wall-clock setpoint stream at its real rate.
+- :class:`FrameClock` (in a flight, inside a :class:`DeterministicClock`, which runs on the
+  wall until the runtime's pump drives it): time moves only when the runtime's camera pump *advances* it to a
   frame's stamp. A waiting task *parks*; the pump wakes every parked task, waits until
   each has parked again (or finished), then sends the setpoint and acknowledges the
   frame, and only then does the simulator step on. Every decision is therefore taken at
@@ -34,9 +40,13 @@ class Repeating(Protocol):
 
 
 class TickClock(Protocol):
-    """What waits run on. ``frame_driven``: time moves only on frames (deterministic)."""
+    """What waits run on. ``frame_driven``: time moves only on frames (deterministic).
+    ``paced``: a lockstep simulator's frames are acknowledged no faster than the wall."""
 
-    frame_driven: bool
+    @property
+    def frame_driven(self) -> bool: ...
+
+    paced: bool
 
     def now_s(self) -> float: ...
 
@@ -53,6 +63,7 @@ class TickClock(Protocol):
 
 class WallClock:
     frame_driven = False
+    paced = False
 
     def now_s(self) -> float:
         return time.monotonic()
@@ -71,6 +82,12 @@ class WallClock:
 
         # The caller owns it (cancels and awaits it): see Clock.repeat.
         return asyncio.create_task(loop(), name="wall-clock-repeat")
+
+
+class LockstepClock(WallClock):
+    """The wall clock, for a lockstep simulator paced to it (module docstring)."""
+
+    paced = True
 
 
 class _Callback:
@@ -92,6 +109,7 @@ class FrameClock:
     """
 
     frame_driven = True
+    paced = False  # the frames are the clock: each one is acknowledged once decided
 
     def __init__(self, stall_s: float = 120.0, settle_s: float = 120.0) -> None:
         if not (stall_s > 0 and settle_s > 0):
@@ -214,3 +232,40 @@ class FrameClock:
             self._parked.pop(task, None)
             self._parents.pop(task, None)
         self._check_settled()
+
+
+class DeterministicClock:
+    """The clock of a deterministic flight, handed to the autopilot at construction: the
+    wall until a runtime drives it by frames (:meth:`drive`: connecting and waiting for the
+    estimator come before the camera pump moves time), the :class:`FrameClock` while it
+    does, the wall again once it lets go (:meth:`release`)."""
+
+    paced = False
+
+    def __init__(self, frames: FrameClock) -> None:
+        self.frames = frames
+        self._wall = WallClock()
+        self._now: TickClock = self._wall
+
+    @property
+    def frame_driven(self) -> bool:
+        return self._now.frame_driven
+
+    def drive(self) -> None:
+        """A runtime's camera pump moves time from now on (it advances :attr:`frames`)."""
+        self._now = self.frames
+
+    def release(self) -> None:
+        self._now = self._wall
+
+    def now_s(self) -> float:
+        return self._now.now_s()
+
+    async def tick(self, period_s: float) -> None:
+        await self._now.tick(period_s)
+
+    async def sleep(self, duration_s: float) -> None:
+        await self._now.sleep(duration_s)
+
+    def repeat(self, callback: Callable[[], None], period_s: float) -> Repeating:
+        return self._now.repeat(callback, period_s)
