@@ -29,19 +29,46 @@ Behaviour (PX4 names; ArduPilot in brackets):
   PX4 goes back to HOLD when disarmed in LAND or RTL (those modes refuse arming).
 
 All times are sim seconds.
+
+The files: this one is the state machine (commands, the tick, landing detection,
+auto-disarm, failsafes); ``commander_profiles.py`` the modes, enums and per-autopilot
+profiles; ``commander_motion.py`` legs, setpoint records and the attitude law;
+``commander_targets.py`` what each mode flies. Every name is still importable from here.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
-from dataclasses import dataclass, field
-from enum import Enum, IntEnum
 from typing import Literal
 
 import numpy as np
 
+from sitl.commander_motion import (
+    ARMED_IDLE_THRUST_01,
+    ATTITUDE_GAINS,
+    BRAKE_ACC_M_S2,
+    BRAKE_DONE_M_S,
+    FACE_VELOCITY_MIN_M_S,
+    LANDED_DEBOUNCE_S,
+    LEG_ACCEL_M_S2,
+    MAX_TAKEOFF_ALT_M,
+    Leg,
+    ModeChange,
+    Offboard,
+    Rtl,
+    armed_idle,
+)
+from sitl.commander_profiles import (
+    MANUAL_MODES,
+    PROFILES,
+    CommandResult,
+    FlightProfile,
+    LandedState,
+    NavMode,
+    Severity,
+)
+from sitl.commander_targets import TargetsMixin
 from sitl.params import (
     OBL_ACT_DISARM,
     OBL_ACT_LAND,
@@ -52,207 +79,29 @@ from sitl.params import (
 from sitl.realism import PREARM_TEXTS, Realism
 from sitl.vehicle import ControlTarget, VehicleState
 
-
-class NavMode(Enum):
-    """Flight modes; each dialect maps them to its own custom-mode numbers."""
-
-    MANUAL = "manual"
-    STABILIZED = "stabilized"
-    ALTCTL = "altctl"
-    POSCTL = "posctl"
-    ACRO = "acro"
-    HOLD = "hold"
-    TAKEOFF = "takeoff"
-    LAND = "land"
-    RTL = "rtl"
-    OFFBOARD = "offboard"
-    # Aliases: ArduPilot's names for the same behaviour.
-    LOITER = "hold"
-    GUIDED = "offboard"
-
-
-MANUAL_MODES = frozenset(
-    {NavMode.MANUAL, NavMode.STABILIZED, NavMode.ALTCTL, NavMode.POSCTL, NavMode.ACRO}
-)
+# Every name that lived here before the split into sitl/commander_*.py still imports from here.
+__all__ = [
+    "ARMED_IDLE_THRUST_01",
+    "ATTITUDE_GAINS",
+    "BRAKE_ACC_M_S2",
+    "BRAKE_DONE_M_S",
+    "FACE_VELOCITY_MIN_M_S",
+    "LANDED_DEBOUNCE_S",
+    "LEG_ACCEL_M_S2",
+    "MANUAL_MODES",
+    "MAX_TAKEOFF_ALT_M",
+    "PROFILES",
+    "CommandResult",
+    "Commander",
+    "FlightProfile",
+    "LandedState",
+    "ModeChange",
+    "NavMode",
+    "Severity",
+]
 
 
-class LandedState(IntEnum):
-    """MAV_LANDED_STATE."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
-
-
-class CommandResult(IntEnum):
-    """MAV_RESULT."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-
-
-class Severity(IntEnum):
-    """MAV_SEVERITY."""
-
-    EMERGENCY = 0
-    ALERT = 1
-    CRITICAL = 2
-    ERROR = 3
-    WARNING = 4
-    NOTICE = 5
-    INFO = 6
-    DEBUG = 7
-
-
-@dataclass(frozen=True)
-class FlightProfile:
-    """How one autopilot family behaves where PX4 and ArduCopter differ."""
-
-    name: str
-    boot_mode: NavMode
-    mode_after_takeoff: NavMode
-    takeoff_modes: frozenset[NavMode] | None  # None: switch to TAKEOFF from any mode
-    takeoff_needs_armed: bool
-    takeoff_alt_is_minimum: bool  # PX4: a lower requested altitude is raised to MIS_TAKEOFF_ALT
-    offboard_needs_stream: bool
-    setpoints_only_in_offboard: bool
-    offboard_can_take_off: bool
-    yaw_when_unset: Literal["hold", "face_velocity"]
-    manual_modes_on_ground: bool
-    no_arm_modes: frozenset[NavMode]
-    hold_after_disarm_in: frozenset[NavMode]
-    disarm_at_touchdown_in: frozenset[NavMode]
-    reject: CommandResult  # a refused mode change or takeoff
-    deny: CommandResult  # a refused arm or disarm
-    prearm_refusal: CommandResult  # ARM before the pre-arm checks pass (sitl/realism.py)
-    no_arm_text: str  # the STATUSTEXT when arming in a mode that refuses it
-
-
-PROFILES: Mapping[str, FlightProfile] = {
-    "px4": FlightProfile(
-        name="px4",
-        boot_mode=NavMode.HOLD,
-        mode_after_takeoff=NavMode.HOLD,
-        takeoff_modes=None,
-        takeoff_needs_armed=False,
-        takeoff_alt_is_minimum=True,
-        offboard_needs_stream=True,
-        setpoints_only_in_offboard=False,
-        offboard_can_take_off=True,
-        yaw_when_unset="hold",
-        manual_modes_on_ground=False,
-        no_arm_modes=frozenset({NavMode.LAND, NavMode.RTL}),
-        hold_after_disarm_in=frozenset({NavMode.LAND, NavMode.RTL}),
-        disarm_at_touchdown_in=frozenset(),
-        reject=CommandResult.TEMPORARILY_REJECTED,
-        deny=CommandResult.DENIED,
-        prearm_refusal=CommandResult.TEMPORARILY_REJECTED,
-        no_arm_text="Arming denied: not possible in {mode}",
-    ),
-    "ardupilot": FlightProfile(
-        name="ardupilot",
-        boot_mode=NavMode.STABILIZED,
-        mode_after_takeoff=NavMode.OFFBOARD,
-        takeoff_modes=frozenset({NavMode.OFFBOARD}),
-        takeoff_needs_armed=True,
-        takeoff_alt_is_minimum=False,
-        offboard_needs_stream=False,
-        setpoints_only_in_offboard=True,
-        offboard_can_take_off=False,
-        yaw_when_unset="face_velocity",
-        manual_modes_on_ground=True,
-        no_arm_modes=frozenset({NavMode.LAND, NavMode.RTL}),
-        hold_after_disarm_in=frozenset(),
-        disarm_at_touchdown_in=frozenset({NavMode.LAND, NavMode.RTL}),
-        reject=CommandResult.FAILED,
-        deny=CommandResult.FAILED,
-        prearm_refusal=CommandResult.FAILED,
-        no_arm_text="Arm: {mode} mode not armable",
-    ),
-}
-
-LANDED_DEBOUNCE_S = 0.2  # on the ground this long (sim time) -> landed
-BRAKE_ACC_M_S2 = 3.0  # vertical stopping-point model when entering HOLD
-BRAKE_DONE_M_S = 0.2  # HOLD brakes horizontally (v = 0) until slower than this, then locks
-LEG_ACCEL_M_S2 = 2.0  # acceleration of takeoff / RTL / reposition legs
-ARMED_IDLE_THRUST_01 = 0.05  # armed on the ground: props turning, no lift
-ATTITUDE_GAINS = (6.5, 6.5, 2.8)  # attitude setpoints -> body rates (MC_ROLL_P, _PITCH_P, _YAW_P)
-FACE_VELOCITY_MIN_M_S = 0.5  # ArduPilot look-ahead yaw needs this much commanded speed
-MAX_TAKEOFF_ALT_M = 1000.0  # above home; anything higher is a malformed command
-
-
-@dataclass
-class _Leg:
-    """A straight move of the position setpoint from ``start`` to ``goal``: trapezoidal speed
-    profile (``speed_m_s`` cruise, ``accel_m_s2`` up and down), velocity feed-forward."""
-
-    start: np.ndarray
-    goal: np.ndarray
-    speed_m_s: float
-    t0_s: float
-    tol_m: float = 0.25
-    accel_m_s2: float = LEG_ACCEL_M_S2
-
-    def setpoint(self, t_s: float) -> tuple[np.ndarray, np.ndarray, bool]:
-        d = self.goal - self.start
-        dist = float(np.linalg.norm(d))
-        tau = t_s - self.t0_s
-        if dist < 1e-9:
-            return self.goal.copy(), np.zeros(3), True
-        v, a = self.speed_m_s, self.accel_m_s2
-        t_a = v / a
-        if a * t_a * t_a > dist:  # never reaches cruise speed: triangle
-            t_a = math.sqrt(dist / a)
-            v = a * t_a
-        t_c = (dist - a * t_a * t_a) / v
-        t_end = 2.0 * t_a + t_c
-        if tau >= t_end:
-            return self.goal.copy(), np.zeros(3), True
-        if tau <= 0.0:
-            s, sv = 0.0, 0.0
-        elif tau < t_a:
-            s, sv = 0.5 * a * tau * tau, a * tau
-        elif tau < t_a + t_c:
-            s, sv = 0.5 * a * t_a * t_a + v * (tau - t_a), v
-        else:
-            r = t_end - tau
-            s, sv = dist - 0.5 * a * r * r, a * r
-        u = d / dist
-        return self.start + u * s, u * sv, False
-
-    def reached(self, t_s: float, p_ned_m: np.ndarray) -> bool:
-        _, _, ramp_done = self.setpoint(t_s)
-        return ramp_done and float(np.linalg.norm(p_ned_m - self.goal)) < self.tol_m
-
-
-@dataclass
-class _Offboard:
-    kind: Literal["setpoint", "rates", "attitude"]
-    target: ControlTarget
-    t_s: float
-    q_ned_frd: np.ndarray | None = None
-
-
-@dataclass
-class ModeChange:
-    t_s: float
-    mode: NavMode
-    reason: str
-
-
-@dataclass
-class _Rtl:
-    legs: list[_Leg] = field(default_factory=list)
-    landing: bool = False
-
-
-class Commander:
+class Commander(TargetsMixin):
     """Flight-mode logic of one vehicle. Call :meth:`update` once per physics tick."""
 
     def __init__(
@@ -293,10 +142,10 @@ class Commander:
         self._braking = False
         self._hold_yaw = self.home_yaw_rad
         self._takeoff_goal_z: float | None = None
-        self._leg: _Leg | None = None
-        self._rtl: _Rtl | None = None
+        self._leg: Leg | None = None
+        self._rtl: Rtl | None = None
         self._land_xy: np.ndarray | None = None
-        self._sp: _Offboard | None = None
+        self._sp: Offboard | None = None
         self._mode_t_s = t_s
         self._guided_expired = False
         self.mode_log.append(ModeChange(t_s, self.mode, "boot"))
@@ -443,7 +292,7 @@ class Commander:
         st = self._state
         self._enter(t_s, NavMode.HOLD, "reposition")
         start = st.p_ned_m.copy() if st is not None else np.asarray(p_ned_m, dtype=np.float64)
-        self._leg = _Leg(
+        self._leg = Leg(
             start,
             np.asarray(p_ned_m, dtype=np.float64).copy(),
             speed_m_s if speed_m_s and speed_m_s > 0 else self.params.setting("cruise_speed_m_s"),
@@ -493,7 +342,7 @@ class Commander:
         if self.profile.setpoints_only_in_offboard and self.mode is not NavMode.OFFBOARD:
             return
         kind: Literal["setpoint", "rates"] = "rates" if target.mode == "rates" else "setpoint"
-        self._sp = _Offboard(kind, target, t_s)
+        self._sp = Offboard(kind, target, t_s)
         self._guided_expired = False
 
     def offboard_attitude(
@@ -512,7 +361,7 @@ class Commander:
             else np.nan_to_num(np.asarray(w_ff_frd_rad_s, dtype=np.float64))
         )
         q = np.asarray(q_ned_frd, dtype=np.float64).reshape(4)
-        self._sp = _Offboard(
+        self._sp = Offboard(
             "attitude", ControlTarget.rates(w_ff, thrust_01), t_s, q / np.linalg.norm(q)
         )
         self._guided_expired = False
@@ -551,156 +400,8 @@ class Commander:
             return self._offboard_target(t_s, st)
         # HOLD and (on the ground only) the manual modes.
         if self.landed and self._leg is None:
-            return _armed_idle()
+            return armed_idle()
         return self._hold_target(t_s, st)
-
-    # --- mode targets ------------------------------------------------------------------------------
-    def _hold_target(self, t_s: float, st: VehicleState) -> ControlTarget:
-        if self._leg is not None:
-            p, v, _ = self._leg.setpoint(t_s)
-            return ControlTarget(mode="setpoint", p_ned_m=p, v_ned_m_s=v, yaw_rad=self._hold_yaw)
-        if self._hold_p is None:
-            self._capture_hold(st)
-        assert self._hold_p is not None
-        if self._braking:
-            if math.hypot(st.v_ned_m_s[0], st.v_ned_m_s[1]) > BRAKE_DONE_M_S:
-                return ControlTarget(
-                    mode="setpoint",
-                    p_ned_m=np.array([math.nan, math.nan, self._hold_p[2]]),
-                    v_ned_m_s=np.zeros(3),
-                    yaw_rad=self._hold_yaw,
-                )
-            self._braking = False
-            self._hold_p[:2] = st.p_ned_m[:2]
-        return ControlTarget.hold_position(self._hold_p, self._hold_yaw)
-
-    def _takeoff_target(self, t_s: float, st: VehicleState) -> ControlTarget:
-        if self._takeoff_goal_z is None:
-            self._takeoff_goal_z = float(self.home_p_ned_m[2]) - self.params.setting(
-                "takeoff_alt_m"
-            )
-        if self._leg is None:  # the climb starts once armed
-            start = st.p_ned_m.copy()
-            goal = np.array([start[0], start[1], self._takeoff_goal_z])
-            self._leg = _Leg(start, goal, self.params.setting("takeoff_speed_m_s"), t_s, tol_m=0.1)
-            self._hold_yaw = st.yaw_rad
-        leg = self._leg
-        if leg.reached(t_s, st.p_ned_m):
-            goal = leg.goal.copy()
-            self._enter(t_s, self.profile.mode_after_takeoff, "takeoff complete")
-            self._hold_p = goal
-            self._braking = False
-            self._say(Severity.INFO, "Takeoff complete")
-            return ControlTarget.hold_position(goal, self._hold_yaw)
-        p, v, _ = leg.setpoint(t_s)
-        return ControlTarget(mode="setpoint", p_ned_m=p, v_ned_m_s=v, yaw_rad=self._hold_yaw)
-
-    def _land_target(self, t_s: float, st: VehicleState, xy: np.ndarray | None) -> ControlTarget:
-        if self.landed:
-            return _armed_idle()
-        if xy is None:
-            xy = st.p_ned_m[:2].copy()
-            self._land_xy = xy
-        height_m = float(self.home_p_ned_m[2] - st.p_ned_m[2])
-        slow = height_m <= self.params.setting("land_slow_alt_m")
-        vz = self.params.setting("land_speed_m_s" if slow else "descend_speed_max_m_s")
-        return ControlTarget(
-            mode="setpoint",
-            p_ned_m=np.array([xy[0], xy[1], math.nan]),
-            v_ned_m_s=np.array([0.0, 0.0, vz]),
-            yaw_rad=self._hold_yaw,
-        )
-
-    def _rtl_target(self, t_s: float, st: VehicleState) -> ControlTarget:
-        if self._rtl is None:
-            self._rtl = self._plan_rtl(t_s, st)
-        rtl = self._rtl
-        if rtl.legs and rtl.legs[0].reached(t_s, st.p_ned_m):
-            rtl.legs.pop(0)
-            if rtl.legs:  # the next leg starts from where the vehicle is now
-                rtl.legs[0].t0_s = t_s
-                rtl.legs[0].start = st.p_ned_m.copy()
-            else:
-                self._say(Severity.INFO, "RTL: landing at home")
-        if not rtl.legs:
-            rtl.landing = True
-            return self._land_target(t_s, st, self.home_p_ned_m[:2])
-        leg = rtl.legs[0]
-        p, v, _ = leg.setpoint(t_s)
-        return ControlTarget(mode="setpoint", p_ned_m=p, v_ned_m_s=v, yaw_rad=self._hold_yaw)
-
-    def _plan_rtl(self, t_s: float, st: VehicleState) -> _Rtl:
-        if self.landed:
-            return _Rtl(legs=[])
-        p = st.p_ned_m.copy()
-        home = self.home_p_ned_m
-        z_ret = min(float(p[2]), float(home[2]) - self.params.setting("rtl_alt_m"))
-        climb = np.array([p[0], p[1], z_ret])
-        over_home = np.array([home[0], home[1], z_ret])
-        legs = [
-            _Leg(p, climb, self.params.setting("climb_speed_max_m_s"), t_s, tol_m=0.3),
-            _Leg(climb, over_home, self.params.setting("cruise_speed_m_s"), t_s, tol_m=0.5),
-        ]
-        self._say(Severity.INFO, f"RTL: return at {float(home[2]) - z_ret:.1f} m above home")
-        return _Rtl(legs=legs)
-
-    def _offboard_target(self, t_s: float, st: VehicleState) -> ControlTarget:
-        prof = self.profile
-        sp = self._sp
-        if sp is not None and prof.setpoints_only_in_offboard and sp.t_s < self._mode_t_s:
-            sp = None  # a guided mode only flies targets sent since it was entered
-        if (
-            sp is not None
-            and _expires(sp)
-            and t_s - sp.t_s > self.params.setting("guided_timeout_s")
-        ):
-            if not self._guided_expired:  # ArduPilot GUID_TIMEOUT: stop, then hold there
-                self._guided_expired = True
-                self._capture_hold(st)
-            sp = None
-        if self.landed and (sp is None or not prof.offboard_can_take_off):
-            return _armed_idle()
-        if sp is None:
-            return self._hold_target(t_s, st)
-        if sp.kind == "attitude":
-            assert sp.q_ned_frd is not None
-            w = _attitude_rates(st.q_ned_frd, sp.q_ned_frd) + sp.target.w_frd_rad_s
-            return ControlTarget.rates(w, sp.target.thrust_01)
-        if sp.kind == "rates":
-            return sp.target
-        return self._limited(sp.target)
-
-    def _limited(self, t: ControlTarget) -> ControlTarget:
-        """Clip velocities to the speed limits; fill axes nothing controls with v = 0; yaw policy."""
-        v = t.v_ned_m_s.copy()
-        free = np.isnan(t.p_ned_m) & np.isnan(v) & np.isnan(t.a_ned_m_s2)
-        v[free] = 0.0
-        vmax = self.params.setting("xy_speed_max_m_s")
-        if np.isfinite(v[0]) and np.isfinite(v[1]):
-            n = math.hypot(v[0], v[1])
-            if n > vmax:
-                v[:2] *= vmax / n
-        if np.isfinite(v[2]):
-            v[2] = min(
-                max(v[2], -self.params.setting("climb_speed_max_m_s")),
-                self.params.setting("descend_speed_max_m_s"),
-            )
-        yaw, yaw_rate = t.yaw_rad, t.yaw_rate_rad_s
-        face = (
-            self.profile.yaw_when_unset == "face_velocity"
-            and math.isnan(yaw)
-            and math.isnan(yaw_rate)
-        )
-        if face and np.all(np.isfinite(v[:2])) and math.hypot(v[0], v[1]) >= FACE_VELOCITY_MIN_M_S:
-            yaw = math.atan2(v[1], v[0])
-        return ControlTarget(
-            mode="setpoint",
-            p_ned_m=t.p_ned_m,
-            v_ned_m_s=v,
-            a_ned_m_s2=t.a_ned_m_s2,
-            yaw_rad=yaw,
-            yaw_rate_rad_s=yaw_rate,
-        )
 
     # --- bookkeeping --------------------------------------------------------------------------
     def _observe(self, state: VehicleState | None) -> VehicleState | None:
@@ -725,15 +426,6 @@ class Commander:
         if not reason.startswith("failsafe"):
             self.failsafe = None
         self.mode_log.append(ModeChange(t_s, mode, reason))
-
-    def _capture_hold(self, st: VehicleState) -> None:
-        """Hold here: brake horizontally first (PX4 Hold), altitude at the vertical stopping point."""
-        v = st.v_ned_m_s
-        p = st.p_ned_m.copy()
-        p[2] += v[2] * abs(v[2]) / (2.0 * BRAKE_ACC_M_S2)
-        self._hold_p = p
-        self._hold_yaw = st.yaw_rad
-        self._braking = math.hypot(v[0], v[1]) > BRAKE_DONE_M_S
 
     def _update_landed(self, t_s: float, st: VehicleState) -> None:
         if st.on_ground:
@@ -791,29 +483,3 @@ class Commander:
         self._say(Severity.INFO, reason)
         if self.mode in self.profile.hold_after_disarm_in:
             self._enter(t_s, NavMode.HOLD, "disarmed")
-
-
-def _armed_idle() -> ControlTarget:
-    return ControlTarget.rates(np.zeros(3), ARMED_IDLE_THRUST_01)
-
-
-def _expires(sp: _Offboard) -> bool:
-    """Velocity, acceleration, rate and attitude targets time out (GUID_TIMEOUT); positions do not."""
-    return sp.kind != "setpoint" or bool(np.all(np.isnan(sp.target.p_ned_m)))
-
-
-def _attitude_rates(q_now: np.ndarray, q_sp: np.ndarray) -> np.ndarray:
-    """Body rates that turn ``q_now`` toward ``q_sp`` (P on the error quaternion)."""
-    w, x, y, z = q_now
-    qi = np.array([w, -x, -y, -z])
-    a, b = qi, q_sp
-    e = np.array(
-        [
-            a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-            a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-            a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-            a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-        ]
-    )
-    sign = 1.0 if e[0] >= 0.0 else -1.0
-    return 2.0 * sign * e[1:] * np.array(ATTITUDE_GAINS)
