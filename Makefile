@@ -8,7 +8,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on this kind of machine's disk; an open range would pull a
 # multi-GB CUDA build, so torch is pinned and installed first.
 TORCH   ?= torch==2.13.0
-EXTRAS  ?= sim,ml,plots,dev,fuzz,ray
+EXTRAS  ?= sim,ml,plots,view,dev,fuzz,ray
 # make fly: a held-out room (world seeds >= 1,000,000 are never trained on).
 SEED    ?= 1000007
 PYTEST_ARGS ?=

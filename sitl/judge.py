@@ -17,6 +17,7 @@ Checked in that order on each update. The first terminal result is latched.
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass
 from enum import Enum
@@ -26,6 +27,9 @@ from typing import Any
 import numpy as np
 
 from sitl.world import VEHICLE_HEIGHT_M, VEHICLE_RADIUS_M, World
+
+TRAJECTORY_EVERY_S = 0.2
+_TRAJECTORY_MAX = 20_000  # 4000 s at 5 Hz: a bound on the record, not a flight's length
 
 
 class Outcome(str, Enum):
@@ -86,6 +90,9 @@ class Judge:
         self.t_s = self.start_s
         self.p_ned_m: list[float] = [float(v) for v in world.spawn_p_ned_m]
         self.steps = 0
+        # The true path, [t_s, n, e, d] every TRAJECTORY_EVERY_S of sim time, for the
+        # flight's recording (i2s_flight/app/recording.py); kept after the verdict too.
+        self.trajectory_true_ned: list[list[float]] = []
 
     def _finish(self, outcome: Outcome, t_s: float, p: np.ndarray, detail: str) -> EpisodeResult:
         self.result = EpisodeResult(outcome, float(t_s), detail, [float(v) for v in p])
@@ -116,6 +123,7 @@ class Judge:
         self, t_s: float, p_prev_ned_m: np.ndarray, p_ned_m: np.ndarray, collision: str | None
     ) -> EpisodeResult | None:
         """The episode's terminal result, once there is one (then always that one)."""
+        self._track(t_s, p_ned_m)
         if self.result is not None:
             return self.result
         p0 = np.asarray(p_prev_ned_m, dtype=np.float64).reshape(3)
@@ -172,6 +180,15 @@ class Judge:
             f"{_fmt(p)}"
         )
 
+    def _track(self, t_s: float, p_ned_m: np.ndarray) -> None:
+        last = self.trajectory_true_ned[-1][0] if self.trajectory_true_ned else -math.inf
+        if t_s - last >= TRAJECTORY_EVERY_S and len(self.trajectory_true_ned) < _TRAJECTORY_MAX:
+            p = np.asarray(p_ned_m, dtype=np.float64).reshape(3)
+            if np.all(np.isfinite(p)):
+                self.trajectory_true_ned.append(
+                    [round(float(t_s), 3), *(round(float(v), 4) for v in p)]
+                )
+
     def to_json(self) -> dict[str, Any]:
         result = self.result or EpisodeResult(Outcome.RUNNING, self.t_s, self.where(), self.p_ned_m)
         return {
@@ -180,6 +197,7 @@ class Judge:
             "timeout_s": self.timeout_s,
             "start_s": self.start_s,
             "world": self.world.to_json(),
+            "trajectory_true_ned": self.trajectory_true_ned,
         }
 
     def write(self, path: str | os.PathLike[str]) -> None:

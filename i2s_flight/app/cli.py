@@ -208,6 +208,21 @@ def mission(
             "same seed flies the same flight on any machine (what `eval door` uses).",
         ),
     ] = False,
+    live_view: Annotated[
+        bool,
+        typer.Option(
+            "--view",
+            help="Serve the flight's recording live in Rerun's web viewer (loopback) and "
+            "print the address to open.",
+        ),
+    ] = False,
+    view_host: Annotated[
+        str, typer.Option(help="--view: where it listens; loopback only (no TLS).")
+    ] = "127.0.0.1",
+    view_port: Annotated[int, typer.Option(help="--view: the web viewer's port.")] = 9090,
+    no_record: Annotated[
+        bool, typer.Option("--no-record", help="Write no flight.rrd (the Rerun recording).")
+    ] = False,
 ) -> None:
     """Fly a mission: takeoff, imagine-and-servo, hard-coded skills, land. Without a vehicle
     connection it starts the embedded SITL (the mission's sim.world, default door) and flies there."""
@@ -229,6 +244,10 @@ def mission(
                 live=not no_live,
                 plots=not no_plots,
                 deterministic=deterministic,
+                record=not no_record,
+                view=live_view,
+                view_host=view_host,
+                view_port=view_port,
             )
         )
     )
@@ -248,6 +267,15 @@ def _camera_args(size: str, rate_hz: float, pitch_up_deg: float) -> dict[str, fl
             f"--camera-size: expected WxH such as 256x256, got {size!r}"
         ) from None
     return {"width": w, "height": h, "rate_hz": rate_hz, "pitch_up_deg": pitch_up_deg}
+
+
+def _add_view() -> None:
+    from i2s_flight.app.view import view  # light: it imports rerun when it runs
+
+    app.command("view")(view)
+
+
+_add_view()
 
 
 def _add_eval() -> None:

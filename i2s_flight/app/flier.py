@@ -35,6 +35,10 @@ class FlyOptions:
     plots: bool = True
     task: str | None = None  # arm missions: the simulated task instead of robot.task
     deterministic: bool = False  # the flight on the embedded SITL's frames (frame clock)
+    record: bool = True  # <run>/flight.rrd, the Rerun recording (app/recorder.py)
+    view: bool = False  # serve the recording live (Rerun's web viewer on loopback)
+    view_host: str = "127.0.0.1"
+    view_port: int = 9090
 
 
 class Progress:

@@ -146,6 +146,9 @@ class FlightLog:
             daemon=True,  # closed at exit by _close_open_logs, before daemons are stopped
         )
         self.lines_written = 0  # lines accepted (queued); the writer thread writes them in order
+        # Taps that see each record as it is queued (the live recording's): each must only
+        # queue it, never wait, as write() runs on the control loop.
+        self.listeners: list[Callable[[dict[str, Any]], None]] = []
         self._writer.start()
         _OPEN_LOGS.add(self)
         self.event(
@@ -182,7 +185,13 @@ class FlightLog:
                 raise OSError(f"FlightLog {self.path}: the writer failed: {self._error}")
             self._queue.put((line, kind == "fault"))
             self.lines_written += 1
+        for listener in self.listeners:
+            listener(record)
         return record
+
+    def now(self) -> float:
+        """The log's clock (``t_s`` of a record written now)."""
+        return float(self._clock())
 
     # Helpers, one per kind: the fields other modules and plot_run() rely on.
 
@@ -395,6 +404,7 @@ class RunFolder:
             raise FileExistsError(f"RunFolder: no free folder name for {root / base}")
         self.path = path
         self.name = slug
+        self.image_listeners: list[Callable[[Path, np.ndarray], None]] = []
 
     @classmethod
     def existing(cls, path: str | Path) -> RunFolder:
@@ -405,6 +415,7 @@ class RunFolder:
         run = cls.__new__(cls)
         run.path = p
         run.name = p.name.split("_", 1)[-1]
+        run.image_listeners = []
         return run
 
     @property
@@ -449,6 +460,8 @@ class RunFolder:
         full.parent.mkdir(parents=True, exist_ok=True)
         if not cv2.imwrite(str(full), np.ascontiguousarray(out)):
             raise OSError(f"RunFolder.save_image: cv2.imwrite failed for {full}")
+        for listener in self.image_listeners:  # the live recording's tap: it only queues
+            listener(rel, img)
         return rel
 
     def write_summary(self, summary: Mapping[str, Any]) -> Path:

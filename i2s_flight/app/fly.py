@@ -98,14 +98,20 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
         signing = _check_signing(mission, opts)
         _check_deterministic(mission, opts, connection)
         check_privileged_needs_sim(mission, opts, simulated=connection == SITL_CONNECTION)
+        if opts.view:
+            from i2s_flight.app.recorder import check_view_host
+
+            check_view_host(opts.view_host)
     except (KeyError, ValueError) as e:
         return invalid(console, e)
 
     from i2s_flight.app.flightlog import RunFolder
+    from i2s_flight.app.recorder import close_recording, open_recording
     from i2s_flight.app.run_plots import plot_run
 
     run = RunFolder(opts.out, mission.name)
     console.print(f"run folder: {run.path}")
+    recorder = open_recording(run.path, opts, console)
     sitl = None
     try:
         if connection == SITL_CONNECTION:
@@ -145,11 +151,12 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
             importlib.import_module(module)
         gc.collect()
         report, code = asyncio.run(
-            _fly_async(mission, opts, connection, sitl, run, progress, signing)
+            _fly_async(mission, opts, connection, sitl, run, progress, signing, recorder)
         )
     finally:
         if sitl is not None:
             sitl.stop()
+    recording = close_recording(recorder)  # after the SITL: its judge's record is written
     summary: dict[str, Any] = {
         "mission": mission.name,
         "file": str(opts.path),
@@ -161,6 +168,7 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
         "run_dir": str(run.path),
         "foresight": opts.foresight or (mission.foresight.backend if mission.foresight else None),
         **report,
+        "recording": recording,
     }
     if sitl is not None:
         summary["sitl"] = sitl.outcome()
@@ -303,6 +311,7 @@ async def _fly_async(
     run: Any,
     progress: Progress,
     signing: Any = None,
+    recorder: Any = None,
 ) -> tuple[dict[str, Any], int]:
     from i2s_flight.app.runner import run_mission
     from i2s_flight.app.runtime import FlightRuntime, LinkLost, RuntimeConfig
@@ -319,6 +328,8 @@ async def _fly_async(
     flightlog = await asyncio.to_thread(
         run.open_log, clock=lambda: log_clock[0]() if log_clock[0] else 0.0
     )
+    if recorder is not None:
+        recorder.attach(flightlog, run)
     session = None
     ap_options: dict[str, Any] = {"signing": signing} if signing is not None else {}
     # The flight's clock, handed to the autopilot (its waits) and read by the runtime.
@@ -364,6 +375,8 @@ async def _fly_async(
         )
         if with_camera:
             camera = await asyncio.to_thread(build_camera, mission, env)  # imports its backend
+            if recorder is not None:
+                camera = recorder.tee(camera)  # every k-th frame into the recording
             await camera.start()
             await first_frame(camera, mission.camera.backend)
         foresight = await asyncio.to_thread(build_foresight, mission, env, opts.foresight)

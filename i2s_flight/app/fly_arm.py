@@ -58,14 +58,20 @@ def fly_arm(mission: ArmMission, opts: FlyOptions, console: Console) -> int:
         check_servo_names(mission, opts)
         if connection == SIM_CONNECTION and task is None:
             raise ValueError("robot.connection: sim needs a task (robot.task or --task)")
+        if opts.view:
+            from i2s_flight.app.recorder import check_view_host
+
+            check_view_host(opts.view_host)
     except (KeyError, ValueError) as e:
         return invalid(console, e)
 
     from i2s_flight.app.flightlog import RunFolder
+    from i2s_flight.app.recorder import close_recording, open_recording
     from i2s_flight.app.run_plots import plot_run
 
     run = RunFolder(opts.out, mission.name)
     console.print(f"run folder: {run.path}")
+    recorder = open_recording(run.path, opts, console)
     agent = None
     result: dict[str, Any]
     try:
@@ -83,12 +89,15 @@ def fly_arm(mission: ArmMission, opts: FlyOptions, console: Console) -> int:
             agent.start()
             connection = agent.zenoh_endpoint
         progress = Progress(console, opts.live)
-        result, code = asyncio.run(fly_arm_async(mission, opts, connection, task, run, progress))
+        result, code = asyncio.run(
+            fly_arm_async(mission, opts, connection, task, run, progress, recorder)
+        )
     except RuntimeError as e:  # the agent did not start
         result, code = {"ok": False, "failure": str(e)}, EXIT_FAILED
     finally:
         if agent is not None:
             agent.stop()
+    result["recording"] = close_recording(recorder)
     summary: dict[str, Any] = {
         "mission": mission.name,
         "kind": mission.kind,
@@ -151,6 +160,7 @@ async def fly_arm_async(
     task: str | None,
     run: Any,
     progress: Progress,
+    recorder: Any = None,
 ) -> tuple[dict[str, Any], int]:
     """Steps 3-4 of the module docstring against the agent at ``endpoint``."""
     from i2s_flight.app.arm_runtime import ArmRuntime
@@ -165,6 +175,8 @@ async def fly_arm_async(
 
     clock: list[Any] = [None]  # the log runs on the agent's clock once connected
     flightlog = run.open_log(clock=lambda: clock[0]() if clock[0] else 0.0)
+    if recorder is not None:
+        recorder.attach(flightlog, run)
     session = link = wrist = overhead = foresight = None
     try:
         # 3. The agent; a simulator starts the episode.
@@ -186,6 +198,8 @@ async def fly_arm_async(
         # 4. Cameras (before a reset, to see the new episode's first frame), foresight,
         #    runtime; the steps.
         wrist, overhead = build_arm_cameras(mission, env)
+        if recorder is not None and wrist is not None:
+            wrist = recorder.tee(wrist)  # every k-th wrist frame into the recording
         for cam in (wrist, overhead):
             if cam is not None:
                 await cam.start()
