@@ -17,6 +17,7 @@ import ipaddress
 import logging
 import math
 import queue
+import socket
 import threading
 import time
 from collections.abc import AsyncIterator, Callable
@@ -38,7 +39,17 @@ log = logging.getLogger(__name__)
 FLUSH_EVERY_S = 0.5
 QUEUE_SIZE = 2048
 DEFAULT_WEB_PORT = 9090
-DEFAULT_GRPC_PORT = 9876
+DEFAULT_GRPC_PORT = 0
+"""The relay the web viewer reads from: 0 picks a free port (the viewer's URL names it)."""
+
+
+def free_tcp_port(host: str) -> int:
+    """A port free on ``host`` now. Rerun's relay takes port 0 but then names port 0 in
+    its URI, so the port is picked here."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
 
 
 def check_view_host(host: str) -> str:
@@ -73,7 +84,8 @@ class LiveView:
         import rerun as rr
 
         self.host = check_view_host(self.host)
-        self._sink = rr.RelayServerSink(bind_ip=self.host, port=self.grpc_port)
+        port = self.grpc_port or free_tcp_port(self.host)
+        self._sink = rr.RelayServerSink(bind_ip=self.host, port=port)
         return self._sink
 
     def start_web(self) -> str:

@@ -9,7 +9,7 @@ SITL). The same :class:`FlightRecording` is fed live during a flight
 
 Entities (NED world frame, metres, seconds):
 
-- ``camera/image``: every :data:`CAMERA_EVERY`-th camera frame, JPEG (live only: a run
+- ``camera/image``: every :data:`CAMERA_EVERY`-th camera frame, downsampled (live only: a run
   folder keeps no camera frames);
 - ``foresight/subgoal``, ``foresight/reached``: each imagined subgoal and the view the
   servo reached for it (``images/subgoals/``, ``images/reached/``);
@@ -36,8 +36,12 @@ RECORDING_NAME = "flight.rrd"
 APPLICATION_ID = "i2s-flight"
 TIMELINE = "sim_time"
 CAMERA_EVERY = 3
-"""One camera frame in this many goes into the recording (10 Hz of the 30 Hz stream), at
-full resolution as JPEG: enough to scrub a flight, a few MB a minute."""
+"""One camera frame in this many goes into the recording (10 Hz of the 30 Hz stream)."""
+CAMERA_MAX_PX = 128
+"""... downsampled (by whole factors) to at most this many pixels on its long side, and
+stored raw: Rerun's web viewer shows a live stream of raw images, where a live stream of
+JPEGs stays a spinner (it re-decodes each new frame). 256x256 at 30 Hz: 128x128 at 10 Hz,
+about 0.5 MB per second of flight before the file's LZ4."""
 JPEG_QUALITY = 80
 TRAJECTORY_EVERY_S = 0.5
 """The estimated trajectory's line is re-logged at most this often (sim time): each log
@@ -97,6 +101,14 @@ def jpeg(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
     return bytes(buf.tobytes())
 
 
+def downsample(rgb: np.ndarray, max_px: int = CAMERA_MAX_PX) -> np.ndarray:
+    """Every n-th pixel (the smallest whole n that brings the long side to ``max_px`` or
+    less): cheap, and a servo's view needs no filtering to be recognisable."""
+    img = np.asarray(rgb)
+    n = max(1, math.ceil(max(img.shape[:2]) / max_px))
+    return np.ascontiguousarray(img[::n, ::n]) if n > 1 else img
+
+
 def door_boxes(door: Mapping[str, Any], wall_w_m: float = 6.0, wall_h_m: float = 3.0) -> Any:
     """The door's wall as three boxes around the opening (left, right, above), in NED.
 
@@ -126,6 +138,44 @@ def door_boxes(door: Mapping[str, Any], wall_w_m: float = 6.0, wall_h_m: float =
     return np.array(centers), np.array(half), float(math.atan2(n[1], n[0]))
 
 
+def blueprint() -> Any:
+    """The viewer's layout: the camera (left half, top) over the subgoal and the reached
+    view; the 3D scene and the signals on the right; the logs at the bottom right."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="camera/image", name="camera"),
+                rrb.Horizontal(
+                    rrb.Spatial2DView(origin="foresight/subgoal", name="subgoal (imagined)"),
+                    rrb.Spatial2DView(origin="foresight/reached", name="reached view"),
+                ),
+                row_shares=[2, 1],
+            ),
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="world", name="trajectory (NED)"),
+                rrb.TimeSeriesView(origin="signals/setpoint", name="setpoints: requested vs sent"),
+                rrb.Horizontal(
+                    rrb.TimeSeriesView(
+                        origin="signals",
+                        contents=["signals/photometric_error"],
+                        name="photometric error",
+                    ),
+                    rrb.TimeSeriesView(
+                        origin="signals",
+                        contents=["signals/speed_m_s", "signals/rot_speed_rad_s"],
+                        name="speeds",
+                    ),
+                ),
+                rrb.TextLogView(origin="log", name="governor, skills, faults"),
+            ),
+            column_shares=[1, 1],
+        ),
+        collapse_panels=True,
+    )
+
+
 class FlightRecording:
     """Writes a flight's streams into one Rerun recording stream.
 
@@ -141,7 +191,7 @@ class FlightRecording:
         # and a third axis that no other stream shares.
         self.stream.set_log_time_enabled(False)
         self.stream.set_log_tick_enabled(False)
-        self.stream.set_sinks(*sinks)
+        self.stream.set_sinks(*sinks, default_blueprint=blueprint())
         self._trajectory: list[list[float]] = []
         self._trajectory_logged_s = -math.inf
         self._reasons: tuple[str, ...] = ()
@@ -246,7 +296,7 @@ class FlightRecording:
 
     def _record_skill(self, r: Mapping[str, Any]) -> None:
         status = str(r.get("status", ""))
-        level = "INFO" if status in ("start", "done") else "WARN"
+        level = "WARN" if status in ("failed", "aborted", "timeout", "error") else "INFO"
         detail = r.get("detail") or r.get("message") or ""
         self._text(f"skill {r.get('name')}: {status}{f' ({detail})' if detail else ''}", level)
 
@@ -266,10 +316,7 @@ class FlightRecording:
         """One camera frame (already picked: the caller keeps every k-th)."""
         if not self._at(t_s):
             return
-        data = jpeg(rgb)
-        self.stream.log(
-            "camera/image", self.rr.EncodedImage(contents=data, media_type="image/jpeg")
-        )
+        self.stream.log("camera/image", self.rr.Image(downsample(rgb)))
         self._count("camera")
         if pose_true is not None:  # the SITL's privileged frames carry the true camera pose
             self.stream.log(

@@ -82,10 +82,11 @@ def serve_file(rrd: Path, host: str, web_port: int, grpc_port: int) -> str:
     import rerun as rr
 
     from i2s_flight.app.recorder import LiveView
+    from i2s_flight.app.recording import APPLICATION_ID, blueprint
 
     view = LiveView(host, web_port, grpc_port)
-    stream = rr.RecordingStream("i2s-flight")
-    stream.set_sinks(view.sink())
+    stream = rr.RecordingStream(APPLICATION_ID)
+    stream.set_sinks(view.sink(), default_blueprint=blueprint())
     # The file's chunks as they are (a killed flight's file too: the reader stops at its
     # last complete message).
     stream.send_chunks(rr.chunk.RrdReader(rrd).stream().to_chunks())
@@ -116,7 +117,9 @@ def view(
         str, typer.Option(help="Where the viewer listens (loopback only).")
     ] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="The web viewer's port.")] = 9090,
-    grpc_port: Annotated[int, typer.Option(help="The port the viewer reads the data from.")] = 9876,
+    grpc_port: Annotated[
+        int, typer.Option(help="The port the viewer reads the data from (0: any free one).")
+    ] = 0,
 ) -> None:
     """Open a flight's recording (camera, subgoals, trajectory and signals on one timeline)
     in Rerun's web viewer, served from this machine; Ctrl-C stops it."""
