@@ -11,7 +11,14 @@ the same with pure-Python work, which holds the GIL; one that only sleeps):
   (median, p99), and the controller's own share (median).
 
 The goal: a 50 Hz stream whose p99 jitter stays under 5 ms, and that the foresight never
-disturbs. The shim runs in real time (not lockstep) in a child process, so it does not
+disturbs.
+
+The flight recording's cost (``--recording``, on by default): two more 50 Hz cases in the
+same run, both writing the JSONL flight log as a mission does (a ``servo`` record per
+step), one also recording ``flight.rrd`` (:class:`~i2s_flight.app.recorder.LiveRecorder`:
+its taps on the log and the camera, its worker thread). Their servo step (a frame handed
+to the skill -> the controller's command sent and the step logged) is compared, and so is
+the time the taps themselves take on the loop per step. Goal: < 5 % of the step. The shim runs in real time (not lockstep) in a child process, so it does not
 take the app's GIL; the app is the real one: ``mavlink`` autopilot over UDP,
 ``zenoh_stream`` camera, :class:`FlightRuntime`, a registered controller (``rtvs``).
 
@@ -128,10 +135,18 @@ class TimedAutopilot:
 class Case:
     rate_hz: float
     foresight: str
+    log: str = ""  # "", "jsonl" (the flight log) or "jsonl+rrd" (and the recording)
     sends: list[tuple[float, str]] = field(default_factory=list)
     arrivals: dict[int, float] = field(default_factory=dict)  # frame index -> arrival
     controller_s: list[float] = field(default_factory=list)
+    step_s: list[float] = field(default_factory=list)  # frame to the skill -> command + log
+    tap_s: float = 0.0  # time spent in the recorder's taps on the loop (jsonl+rrd)
+    dropped: int = 0  # items the recorder's full queue dropped
     subgoals: int = 0
+
+    @property
+    def label(self) -> str:
+        return self.foresight + (f", {self.log}" if self.log else "")
 
     def jitter_ms(self) -> np.ndarray:
         t = np.array([s for s, _ in self.sends])
@@ -156,6 +171,7 @@ async def _servo(
     goal: np.ndarray,
     case: Case,
     until: float,
+    flight_log: Any = None,
 ) -> None:
     """One controller step per frame (in a worker thread, as imagine_servo does; None: a
     zero command at once, the runtime alone); each command is tagged with its frame's
@@ -164,9 +180,11 @@ async def _servo(
         controller is not None and "R_level_body" in inspect.signature(controller.step).parameters
     )
     last, previous = -1, None
+    step = 0
     with rt.consume_frames():
         while time.monotonic() < until:
             frame = await rt.next_frame(last, timeout_s=1.0)
+            t_step = time.perf_counter()
             last = frame.index
             newest = camera.latest_nowait()
             if newest is not None and newest.index == frame.index:
@@ -183,6 +201,10 @@ async def _servo(
             case.controller_s.append(time.monotonic() - t0)
             if np.all(np.isfinite(twist.v_m_s)) and np.all(np.isfinite(twist.w_rad_s)):
                 rt.command(body_command_from_twist(twist, rt.now(), f"ctl:{frame.index}"))
+            if flight_log is not None:  # as imagine_servo logs each step
+                flight_log.servo(step=step, subgoal=0, photometric_error=0.0, twist=twist)
+                step += 1
+            case.step_s.append(time.perf_counter() - t_step)
             rt.frame_done(frame)
             previous = frame
 
@@ -204,7 +226,17 @@ async def _run_case(
     seconds: float,
     warmup_s: float,
 ) -> None:
-    rt = FlightRuntime(ap, camera, LIMITS, None, RuntimeConfig(setpoint_rate_hz=case.rate_hz))  # type: ignore[arg-type]
+    flight_log, recorder, tmp = None, None, None
+    if case.log:
+        from i2s_flight.app.flightlog import FlightLog
+
+        tmp = tempfile.TemporaryDirectory()
+        flight_log = FlightLog(Path(tmp.name) / "flight.jsonl", clock=time.monotonic)
+    if case.log == "jsonl+rrd":
+        recorder = _timed_recorder(Path(tmp.name) if tmp else Path("."), case)
+        flight_log.listeners.append(recorder.on_record)  # type: ignore[union-attr]
+        camera = recorder.tee(camera)
+    rt = FlightRuntime(ap, camera, LIMITS, flight_log, RuntimeConfig(setpoint_rate_hz=case.rate_hz))  # type: ignore[arg-type]
     foresight = SlowForesight(case.foresight) if case.foresight != "none" else None
 
     async def main(rt: FlightRuntime) -> None:
@@ -215,10 +247,17 @@ async def _run_case(
         try:
             t0 = time.monotonic()
             await _servo(
-                rt, camera, controller, goal, Case(case.rate_hz, case.foresight), t0 + warmup_s
+                rt,
+                camera,
+                controller,
+                goal,
+                Case(case.rate_hz, case.foresight),
+                t0 + warmup_s,
+                flight_log,
             )
             n0 = len(ap.sends)
-            await _servo(rt, camera, controller, goal, case, t0 + warmup_s + seconds)
+            case.tap_s = 0.0
+            await _servo(rt, camera, controller, goal, case, t0 + warmup_s + seconds, flight_log)
             case.sends = ap.sends[n0:]
         finally:
             if side is not None:
@@ -230,10 +269,39 @@ async def _run_case(
 
     await rt.run(main)
     case.subgoals = foresight.subgoals if foresight else 0
+    if recorder is not None:
+        case.dropped = recorder.dropped
+        await asyncio.to_thread(recorder.close)
+    if flight_log is not None:
+        await asyncio.to_thread(flight_log.close)
+    if tmp is not None:
+        tmp.cleanup()
+
+
+def _timed_recorder(folder: Path, case: Case) -> Any:
+    """A LiveRecorder whose taps add the time they take on the loop to ``case.tap_s``."""
+    from i2s_flight.app.recorder import LiveRecorder
+
+    recorder = LiveRecorder(folder, clock=time.monotonic)
+    for name in ("on_record", "on_frame"):
+        tap = getattr(recorder, name)
+
+        def timed(item: Any, tap: Any = tap) -> None:
+            t0 = time.perf_counter()
+            tap(item)
+            case.tap_s += time.perf_counter() - t0
+
+        setattr(recorder, name, timed)
+    return recorder
 
 
 async def measure(
-    seconds: float, size: int, controller_name: str, warmup_s: float, loads: list[str]
+    seconds: float,
+    size: int,
+    controller_name: str,
+    warmup_s: float,
+    loads: list[str],
+    recording: bool = True,
 ) -> list[Case]:
     os.environ.setdefault(INSTANCES_ENV, "230-239")
     with tempfile.TemporaryDirectory() as tmp:
@@ -263,6 +331,8 @@ async def measure(
             )
         )
         cases = [Case(rate, load) for rate in RATES_HZ for load in loads]
+        if recording:
+            cases += [Case(50.0, "none", "jsonl"), Case(50.0, "none", "jsonl+rrd")]
         try:
             await ap.connect(timeout_s=20.0)
             await ap.wait_ready(timeout_s=20.0)
@@ -299,7 +369,7 @@ def report(cases: list[Case], title: str, console: Console) -> bool:
         late = int(np.sum(j > 0.5e3 / case.rate_hz))
         table.add_row(
             f"{case.rate_hz:g} Hz",
-            case.foresight,
+            case.label,
             str(len(case.sends)),
             f"{_pct(j, 50):.2f}",
             f"{_pct(j, 99):.2f}",
@@ -315,7 +385,38 @@ def report(cases: list[Case], title: str, console: Console) -> bool:
     console.print(table)
     verdict = "[green]met[/green]" if ok else "[red]not met[/red]"
     console.print(f"goal (50 Hz, p99 jitter < 5 ms, whatever the foresight does): {verdict}")
+    cost = recording_cost(cases)
+    if cost is not None:
+        good = cost["step_ratio"] < 0.05 and cost["tap_share"] < 0.05
+        console.print(
+            f"recording (flight.rrd) in the servo step, 50 Hz: median step "
+            f"{cost['step_ms']:.2f} ms with it vs {cost['base_ms']:.2f} ms without "
+            f"({cost['step_ratio']:+.1%}); its taps on the loop {cost['tap_us']:.0f} us per step "
+            f"({cost['tap_share']:.2%} of the step); {cost['dropped']:.0f} items dropped. "
+            f"Goal < 5 %: {'[green]met[/green]' if good else '[red]not met[/red]'}"
+        )
     return ok
+
+
+def recording_cost(cases: list[Case]) -> dict[str, float] | None:
+    """The recording's cost in the servo step, as ratios within one run: the median step
+    with the recording against the one with the JSONL log only, and the taps' own time on
+    the loop per step against the step."""
+    by = {c.log: c for c in cases if c.log}
+    base, rec = by.get("jsonl"), by.get("jsonl+rrd")
+    if base is None or rec is None or not base.step_s or not rec.step_s:
+        return None
+    base_ms = float(np.median(base.step_s)) * 1e3
+    step_ms = float(np.median(rec.step_s)) * 1e3
+    tap_us = rec.tap_s / len(rec.step_s) * 1e6
+    return {
+        "base_ms": base_ms,
+        "step_ms": step_ms,
+        "step_ratio": step_ms / base_ms - 1.0,
+        "tap_us": tap_us,
+        "tap_share": tap_us / 1e3 / step_ms,
+        "dropped": float(rec.dropped),
+    }
 
 
 def metrics(cases: list[Case]) -> list[Metric]:
@@ -329,10 +430,23 @@ def metrics(cases: list[Case]) -> list[Metric]:
     ):
         for c in cases:
             name = f"{what}, {c.rate_hz:g} Hz, foresight {{}}"
-            ref = name.format("none") if c.foresight != "none" and "none" in loads else None
-            out.append(Metric(name.format(c.foresight), _pct(series(c), q), "ms", ref))
+            ref = name.format("none") if c.label != "none" and "none" in loads else None
+            out.append(Metric(name.format(c.label), _pct(series(c), q), "ms", ref))
     late = sum(int(np.sum(c.jitter_ms() > 0.5e3 / c.rate_hz)) for c in cases)
     out.append(Metric("late setpoints (> 1.5 periods), all cases", float(late), "count"))
+    cost = recording_cost(cases)
+    if cost is not None:
+        out.append(Metric("servo step median, 50 Hz, jsonl", cost["base_ms"], "ms"))
+        out.append(
+            Metric(
+                "servo step median, 50 Hz, jsonl+rrd",
+                cost["step_ms"],
+                "ms",
+                "servo step median, 50 Hz, jsonl",
+            )
+        )
+        out.append(Metric("recording taps per servo step", cost["tap_us"], "us"))
+        out.append(Metric("recording taps share of the servo step", cost["tap_share"] * 100, "%"))
     return out
 
 
@@ -348,6 +462,11 @@ def main() -> None:
     )
     ap.add_argument("--loads", default="none,numpy,python,sleep", help="foresight loads to run")
     ap.add_argument(
+        "--no-recording",
+        action="store_true",
+        help="skip the two cases that measure the flight recording's cost",
+    )
+    ap.add_argument(
         "--switch-interval-ms",
         type=float,
         default=None,
@@ -358,7 +477,9 @@ def main() -> None:
     if args.switch_interval_ms is not None:
         sys.setswitchinterval(args.switch_interval_ms / 1e3)
     loads = args.loads.split(",")
-    cases = asyncio.run(measure(args.seconds, args.size, args.controller, args.warmup, loads))
+    cases = asyncio.run(
+        measure(args.seconds, args.size, args.controller, args.warmup, loads, not args.no_recording)
+    )
     title = (
         f"Control loop vs the SITL shim in its own process: {args.size}x{args.size}, {args.controller}, "
         f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms, {os.cpu_count()} CPUs"

@@ -12,11 +12,12 @@ the last flush (it has no footer then; :class:`rerun.chunk.RrdReader` reads it a
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import ipaddress
 import logging
 import math
-import queue
+import os
 import socket
 import threading
 import time
@@ -37,6 +38,8 @@ from i2s_flight.app.recording import (
 log = logging.getLogger(__name__)
 
 FLUSH_EVERY_S = 0.5
+POLL_S = 0.02
+WORKER_NICE = 10
 QUEUE_SIZE = 2048
 DEFAULT_WEB_PORT = 9090
 DEFAULT_GRPC_PORT = 0
@@ -127,7 +130,11 @@ class LiveRecorder:
             sinks.append(view.sink())
         self.recording = FlightRecording(sinks)
         self.url = view.start_web() if view is not None else None
-        self._queue: queue.Queue[tuple[str, Any, float] | None] = queue.Queue(queue_size)
+        # A deque, not a queue.Queue: an append takes no lock and wakes no thread, so a tap
+        # never hands the GIL to the worker (a Queue's notify did: 0.3 ms per servo step
+        # in benchmarks/control_loop.py); the worker polls it every POLL_S instead.
+        self._queue: collections.deque[tuple[str, Any, float] | None] = collections.deque()
+        self._queue_size = queue_size
         self.dropped = 0
         self.frames_seen = 0
         self.failed: str | None = None
@@ -150,10 +157,10 @@ class LiveRecorder:
     def _offer(self, what: str, item: Any, t_s: float) -> None:
         if self._closed:
             return
-        try:
-            self._queue.put_nowait((what, item, t_s))
-        except queue.Full:
+        if len(self._queue) >= self._queue_size:
             self.dropped += 1  # the recording loses it; the flight never waits
+            return
+        self._queue.append((what, item, t_s))
 
     def on_record(self, record: dict[str, Any]) -> None:
         """A flight log record, as :meth:`FlightLog.write` queued it."""
@@ -183,12 +190,17 @@ class LiveRecorder:
     # ---------------------------------------------------------------- the worker
 
     def _work(self) -> None:
+        # Below the loop and the controller's threads for the CPU (Linux: a thread's own
+        # nice value); a view of the flight may lag, the flight may not.
+        with contextlib.suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WORKER_NICE)
         rec = self.recording
         last_flush = time.monotonic()
         while True:
             try:
-                item = self._queue.get(timeout=FLUSH_EVERY_S)
-            except queue.Empty:
+                item = self._queue.popleft()
+            except IndexError:
+                time.sleep(POLL_S)
                 item = ("idle", None, math.nan)
             if item is None:
                 return
@@ -213,7 +225,7 @@ class LiveRecorder:
         then), flush and close the file. Blocks: call it off the event loop."""
         if not self._closed:
             self._closed = True
-            self._queue.put(None)
+            self._queue.append(None)
             self._worker.join()
             judge = read_judge(self.run_dir)
             with contextlib.suppress(Exception):

@@ -16,8 +16,9 @@ Entities (NED world frame, metres, seconds):
 - ``world/vehicle`` (the estimated pose: ``telemetry`` records), ``world/trajectory/
   estimated``; ``world/trajectory/true`` and ``world/door`` from the SITL judge's record
   (``judge.json``), ``world/camera_true`` from a privileged frame's true pose;
-- ``signals/setpoint/{requested,sent}/<axis>``, ``signals/photometric_error``,
-  ``signals/speed_m_s``, ``signals/rot_speed_rad_s``, ``signals/subgoal``;
+- ``signals/setpoint/{requested,sent}`` (one series per axis: forward, right, down m/s
+  and yaw rate rad/s; an arm's camera twist), ``signals/photometric_error``,
+  ``signals/speeds`` (``speed_m_s``, ``rot_speed_rad_s``), ``signals/subgoal``;
 - ``log/governor`` (the governor's reasons, when they change), ``log/events`` (skill
   changes, events, subgoals and faults).
 """
@@ -164,7 +165,7 @@ def blueprint() -> Any:
                     ),
                     rrb.TimeSeriesView(
                         origin="signals",
-                        contents=["signals/speed_m_s", "signals/rot_speed_rad_s"],
+                        contents=["signals/speeds"],
                         name="speeds",
                     ),
                 ),
@@ -196,6 +197,7 @@ class FlightRecording:
         self._trajectory_logged_s = -math.inf
         self._reasons: tuple[str, ...] = ()
         self._axes: tuple[tuple[str, str, int | None], ...] | None = None
+        self._speeds_named = False
         self.counts: dict[str, int] = {}
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
         self.stream.log(
@@ -234,11 +236,16 @@ class FlightRecording:
             self._axes = (
                 _ARM_AXES if isinstance(sent, Mapping) and "v_cam_m_s" in sent else _DRONE_AXES
             )
-        for name, key, k in self._axes:
             for which in ("requested", "sent"):
-                v = _axis_value(r.get(which), key, k)
-                if math.isfinite(v):
-                    self.stream.log(f"signals/setpoint/{which}/{name}", rr.Scalars(v))
+                names = [f"{which} {name}" for name, _, _ in self._axes]
+                self.stream.log(
+                    f"signals/setpoint/{which}", rr.SeriesLines(names=names), static=True
+                )
+        # One log per command, its axes as the entity's series: a log call per axis would
+        # cost the worker (and the GIL it shares with the loop) four times as much.
+        for which in ("requested", "sent"):
+            values = [_axis_value(r.get(which), key, k) for _, key, k in self._axes]
+            self.stream.log(f"signals/setpoint/{which}", rr.Scalars(values))
         reasons = tuple(str(x) for x in r.get("reasons") or ())
         if reasons != self._reasons:
             self._reasons = reasons
@@ -281,10 +288,16 @@ class FlightRecording:
 
     def _record_servo(self, r: Mapping[str, Any]) -> None:
         rr = self.rr
-        for key in ("photometric_error", "speed_m_s", "rot_speed_rad_s", "subgoal"):
+        if not self._speeds_named:
+            self._speeds_named = True
+            names = ["speed_m_s", "rot_speed_rad_s"]
+            self.stream.log("signals/speeds", rr.SeriesLines(names=names), static=True)
+        for key in ("photometric_error", "subgoal"):
             v = _float(r.get(key))
             if math.isfinite(v):
                 self.stream.log(f"signals/{key}", rr.Scalars(v))
+        speeds = [_float(r.get("speed_m_s")), _float(r.get("rot_speed_rad_s"))]
+        self.stream.log("signals/speeds", rr.Scalars(speeds))
 
     def _record_subgoal(self, r: Mapping[str, Any]) -> None:
         diff = _float(r.get("difference"))

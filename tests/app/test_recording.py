@@ -35,6 +35,18 @@ def read_streams(path: Path) -> dict[str, list[float]]:
     return {k: sorted(v) for k, v in streams.items()}
 
 
+def _scalars(path: Path, entity: str) -> list[list[float]]:
+    """The values of a Scalars entity, row by row in time order."""
+    rows: list[tuple[float, list[float]]] = []
+    for chunk in rr.chunk.RrdReader(path).stream().collect().stream().to_chunks():
+        if chunk.entity_path != entity or TIMELINE not in chunk.timeline_names:
+            continue
+        batch = chunk.to_record_batch()
+        times = [t.total_seconds() for t in batch.column(TIMELINE).to_pylist()]
+        rows += zip(times, batch.column("Scalars:scalars").to_pylist(), strict=True)
+    return [v for _, v in sorted(rows, key=lambda r: r[0])]
+
+
 def _image(value: int, size: int = 32) -> np.ndarray:
     img = np.zeros((size, size, 3), np.uint8)
     img[:, :, 0] = value
@@ -112,13 +124,13 @@ def test_a_run_folder_replays_into_every_stream_on_the_log_s_sim_time(tmp_path: 
     streams = read_streams(run.path / RECORDING_NAME)
 
     # Signals per servo step, stamped with the servo records' t_s (sim time), none lost.
-    for name in ("photometric_error", "speed_m_s", "rot_speed_rad_s", "subgoal"):
+    for name in ("photometric_error", "speeds", "subgoal"):
         assert streams[f"/signals/{name}"] == pytest.approx(written["servo"])
-    for which in ("requested", "sent"):
-        for axis in ("forward_m_s", "right_m_s", "down_m_s", "yaw_rate_rad_s"):
-            assert streams[f"/signals/setpoint/{which}/{axis}"] == pytest.approx(
-                written["setpoint"]
-            )
+    for which in ("requested", "sent"):  # the four axes as the series of one entity
+        assert streams[f"/signals/setpoint/{which}"] == pytest.approx(written["setpoint"])
+    assert _scalars(run.path / RECORDING_NAME, "/signals/setpoint/sent")[0] == pytest.approx(
+        [0.4, 0.0, 0.1, 0.2]
+    )
     assert streams["/world/vehicle"] == pytest.approx(written["telemetry"])
     # Each subgoal at its record, each reached view at the next subgoal / the skill's end.
     assert len(streams["/foresight/subgoal"]) == 2 and len(streams["/foresight/reached"]) == 2

@@ -109,7 +109,7 @@ def test_a_kill_9_mid_flight_leaves_a_recording_the_reader_opens(tmp_path: Path)
     last_log_s = max(r["t_s"] for r in log if isinstance(r.get("t_s"), float))
     assert len(streams["/camera/image"]) >= 5
     telemetry_s = streams["/world/vehicle"]
-    assert telemetry_s and streams["/signals/setpoint/sent/forward_m_s"]
+    assert telemetry_s and streams["/signals/setpoint/sent"]
     # Up to the last flush: what the log had a little before the kill (every FLUSH_EVERY_S
     # of wall time; sim time runs faster than the wall in lockstep, hence the margin).
     assert last_log_s - telemetry_s[-1] < 10 * FLUSH_EVERY_S + 2.0, (last_log_s, telemetry_s[-1])
