@@ -16,6 +16,7 @@ poses (its command has no ``--world``) says that it flew what is now ``--world d
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
@@ -67,7 +68,46 @@ def _section(folder: Path, page: Path) -> str:
             rel = (dest / p.name).relative_to(page.parent)
             lines.append(f"![{p.stem}]({rel.as_posix()})")
         lines.append("")
+        lines += _recording_lines(folder, dest, page, plots)
     return "\n".join(lines)
+
+
+MAX_RECORDING_COPY_BYTES = 8_000_000
+"""A per-episode recording at most this big is copied beside the plots and linked; a
+bigger one (a long flight's camera stream) is named by the command that opens it."""
+
+
+def _recording_lines(folder: Path, dest: Path, page: Path, plots: Sequence[Path]) -> list[str]:
+    """For each scene a per-episode plot shows (``*_seed<S>.png``), its episodes'
+    recordings (``flight.rrd``, where their runs kept one)."""
+    from i2s_flight.app.recording import RECORDING_NAME
+    from i2s_flight.app.view import episode_runs
+
+    seeds = sorted({m.group(1) for p in plots if (m := re.search(r"_seed(\d+)$", p.stem))})
+    runs = episode_runs(folder) if seeds else {}
+    lines = []
+    for seed in seeds:
+        items = []
+        for key, run in sorted(runs.items()):
+            rrd = run / RECORDING_NAME
+            if key.rsplit("/", 1)[-1] != seed or not rrd.is_file():
+                continue
+            command = f"`i2s-flight view {folder.name} --episode {key}`"
+            if rrd.stat().st_size <= MAX_RECORDING_COPY_BYTES:
+                copy = dest / "recordings" / f"{key.replace('/', '_')}.rrd"
+                copy.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(rrd, copy)
+                rel = copy.relative_to(page.parent).as_posix()
+                items.append(f"[{key}]({rel}) ({command})")
+            else:
+                items.append(f"{key}: {command}")
+        if items:
+            lines += [
+                f"Recordings of scene {seed} (Rerun `.rrd`: camera, subgoals, trajectory and "
+                "signals on one timeline; docs/recording.md): " + "; ".join(items),
+                "",
+            ]
+    return lines
 
 
 def _earlier_mission(ident: dict[str, object]) -> str:

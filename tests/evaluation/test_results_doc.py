@@ -38,6 +38,27 @@ def test_page_from_a_results_folder(tmp_path: Path) -> None:
     assert page.read_text() == text  # regenerating changes nothing
 
 
+def test_the_per_episode_plots_link_their_recordings(tmp_path: Path) -> None:
+    folder = _folder(tmp_path)
+    for seed, size in ((1000000, 2000), (1000001, 0)):  # the plotted scene, and another
+        run = tmp_path / "runs" / f"run{seed}"
+        run.mkdir(parents=True)
+        (run / "flight.jsonl").write_text("")
+        if size:
+            (run / "flight.rrd").write_bytes(b"x" * size)
+        rec = folder / "episodes" / "oracle" / f"{seed}.json"
+        rec.parent.mkdir(parents=True, exist_ok=True)
+        rec.write_text(json.dumps({"run_dir": str(run)}))
+    page = tmp_path / "docs" / "results.md"
+    write_results_doc([folder], page)
+    text = page.read_text()
+    link = "results/door-heldout/recordings/oracle_1000000.rrd"
+    assert "Recordings of scene 1000000" in text and f"[oracle/1000000]({link})" in text
+    assert "`i2s-flight view door-heldout --episode oracle/1000000`" in text
+    assert (page.parent / link).read_bytes() == b"x" * 2000
+    assert "scene 1000001" not in text  # not a plotted scene (and it kept no recording)
+
+
 def test_a_folder_without_results_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no table.md"):
         write_results_doc([tmp_path], tmp_path / "r.md")
