@@ -19,7 +19,7 @@ Entities (NED world frame, metres, seconds):
 - ``signals/setpoint/{requested,sent}`` (one series per axis: forward, right, down m/s
   and yaw rate rad/s; an arm's camera twist), ``signals/photometric_error``,
   ``signals/speeds`` (``speed_m_s``, ``rot_speed_rad_s``), ``signals/subgoal``;
-- ``log/governor`` (the governor's reasons, when they change), ``log/events`` (skill
+- ``log/governor`` (the governor's reasons, when a new set of them applies), ``log/events`` (skill
   changes, events, subgoals and faults).
 """
 
@@ -43,7 +43,6 @@ CAMERA_MAX_PX = 128
 stored raw: Rerun's web viewer shows a live stream of raw images, where a live stream of
 JPEGs stays a spinner (it re-decodes each new frame). 256x256 at 30 Hz: 128x128 at 10 Hz,
 about 0.5 MB per second of flight before the file's LZ4."""
-JPEG_QUALITY = 80
 TRAJECTORY_EVERY_S = 0.5
 """The estimated trajectory's line is re-logged at most this often (sim time): each log
 carries the whole line so far, so the viewer shows the path up to the time cursor."""
@@ -85,21 +84,6 @@ def _axis_value(cmd: Any, key: str, k: int | None) -> float:
     if k is None:
         return _float(v)
     return _float(v[k]) if isinstance(v, list | tuple) and len(v) > k else math.nan
-
-
-def jpeg(rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
-    """An RGB (or gray) uint8 image as JPEG bytes (cv2 releases the GIL while encoding)."""
-    import cv2
-
-    img = np.asarray(rgb)
-    if img.ndim == 3 and img.shape[2] == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
-    if img.dtype != np.uint8:
-        img = np.clip(img, 0, 255).astype(np.uint8)
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(img), [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:
-        raise ValueError(f"jpeg: cv2.imencode failed for an image of shape {img.shape}")
-    return bytes(buf.tobytes())
 
 
 def downsample(rgb: np.ndarray, max_px: int = CAMERA_MAX_PX) -> np.ndarray:
@@ -246,12 +230,14 @@ class FlightRecording:
         for which in ("requested", "sent"):
             values = [_axis_value(r.get(which), key, k) for _, key, k in self._axes]
             self.stream.log(f"signals/setpoint/{which}", rr.Scalars(values))
+        # The governor's reasons when a new set of them starts to apply (each clipped
+        # setpoint's reasons stay in the JSONL): a slew that comes and goes every other
+        # setpoint would bury the log otherwise.
         reasons = tuple(str(x) for x in r.get("reasons") or ())
-        if reasons != self._reasons:
+        if reasons and reasons != self._reasons:
+            self.stream.log("log/governor", rr.TextLog(", ".join(reasons), level="WARN"))
+        if reasons:
             self._reasons = reasons
-            text = ", ".join(reasons) if reasons else "(no limit applies)"
-            level = rr.TextLogLevel.WARN if reasons else rr.TextLogLevel.INFO
-            self.stream.log("log/governor", rr.TextLog(text, level=level))
 
     def _record_telemetry(self, r: Mapping[str, Any]) -> None:
         rr = self.rr
@@ -345,21 +331,18 @@ class FlightRecording:
         self, which: str, t_s: float, *, rgb: np.ndarray | None = None, path: Path | None = None
     ) -> None:
         """A subgoal or a reached view (``which``: ``subgoal`` or ``reached``), from the
-        array or from its PNG in the run folder."""
+        array or from its PNG in the run folder; downsampled as the camera is, and raw for
+        the same reason (a live view shows them)."""
         if not self._at(t_s):
             return
-        rr = self.rr
-        if rgb is not None:
-            self.stream.log(
-                f"foresight/{which}", rr.EncodedImage(contents=jpeg(rgb), media_type="image/jpeg")
-            )
-        elif path is not None and path.is_file():
-            self.stream.log(
-                f"foresight/{which}",
-                rr.EncodedImage(contents=path.read_bytes(), media_type="image/png"),
-            )
-        else:
+        if rgb is None and path is not None and path.is_file():
+            import cv2
+
+            bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if bgr is not None else None
+        if rgb is None:
             return
+        self.stream.log(f"foresight/{which}", self.rr.Image(downsample(rgb)))
         self._count(f"{which}_image")
 
     # ------------------------------------------------------------------ the world

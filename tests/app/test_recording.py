@@ -139,8 +139,8 @@ def test_a_run_folder_replays_into_every_stream_on_the_log_s_sim_time(tmp_path: 
         < streams["/foresight/reached"][0]
         <= streams["/foresight/subgoal"][1]
     )
-    # The governor's reasons only when they change: clipped -> not, twice.
-    assert len(streams["/log/governor"]) == 4
+    # The governor's reasons when a new set applies: the same clip again is not repeated.
+    assert len(streams["/log/governor"]) == 1
     assert streams["/log/events"]  # subgoals, skills, the fault
     # The world: the door (static) and the true path on the timeline.
     assert streams["/world/door"] == []

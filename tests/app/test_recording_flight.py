@@ -41,9 +41,26 @@ steps:
 """
 
 
-def _start(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen[str], Path]:
-    path = tmp_path / "hold.yaml"
-    path.write_text(HOLD_MISSION)
+SERVO_MISSION = HOLD_MISSION.replace(
+    "  - skill: hold\n",
+    """  - skill: imagine_servo
+    prompt: "cross the door"
+    eps_phi: 650
+    subgoal_budget: 2
+    servo_max_steps: 15
+    controller: rtvs
+    controller_options: {iterations: 2}
+    timeout_s: 60
+  - skill: hold
+""",
+).replace("camera:", "foresight: {backend: oracle}\ncamera:")
+
+
+def _start(
+    tmp_path: Path, *extra: str, mission: str = HOLD_MISSION
+) -> tuple[subprocess.Popen[str], Path]:
+    path = tmp_path / "mission.yaml"
+    path.write_text(mission)
     out = tmp_path / "runs"
     env = {
         **os.environ,
@@ -160,7 +177,8 @@ def camera_panel_shows_an_image(png: Path) -> dict[str, float]:
 )
 def test_the_live_view_shows_the_camera_stream_in_a_real_browser(tmp_path: Path) -> None:
     web_port = _free_port()
-    proc, out = _start(tmp_path, "--view", "--view-port", str(web_port))
+    # Two oracle subgoals, then a hold: the page has a subgoal, a reached view and a path.
+    proc, out = _start(tmp_path, "--view", "--view-port", str(web_port), mission=SERVO_MISSION)
     browser = None
     try:
         url, lines = _read_url(proc)
