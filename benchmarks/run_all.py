@@ -104,7 +104,7 @@ BENCHMARKS: dict[str, Bench] = {
         timeout_s=300, quick=("--seeds", "2"), quick_timeout_s=120,
     ),
     "control_loop": _bench(
-        "control_loop.py", "setpoint jitter and latency, with foresight loads", "--seconds", "8",
+        "control_loop.py", "setpoint jitter and latency, with foresight loads; the recording's cost", "--seconds", "8",
         timeout_s=420,
         quick=("--seconds", "2", "--warmup", "0.5", "--loads", "none,numpy"),
     ),

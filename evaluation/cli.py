@@ -115,6 +115,7 @@ def eval_door(
         world=world,
         executor=executor,
         address=address,
+        plot_seed=plot_seed,
     )
     try:
         records = run_eval(cfg, progress=typer.echo)

@@ -58,6 +58,10 @@ class EvalConfig:
     # of the folder's identity: deterministic episodes fly the same wherever they run.
     executor: str = "local"
     address: str | None = None
+    # The scene of the per-episode plots (None: the first seed): its episodes keep their
+    # flight recording (flight.rrd, linked from the plots); the others fly --no-record,
+    # so a 50-episode evaluation does not write a gigabyte of camera frames.
+    plot_seed: int | None = None
 
     def identity(self) -> dict[str, Any]:
         """What must match for a rerun to resume this folder (seeds may grow)."""
@@ -167,6 +171,8 @@ def run_eval(cfg: EvalConfig, progress: Callable[[str], None] = print) -> list[E
         f"{total - len(todo)} already done, {len(todo)} to fly with {cfg.jobs} job(s) -> {cfg.out}"
     )
 
+    plotted = cfg.plot_seed if cfg.plot_seed is not None else min(cfg.seeds, default=None)
+
     def job(m: Method, s: int) -> Job[EpisodeRecord]:
         return Job(
             label=f"{m.key} seed {s}",
@@ -178,6 +184,7 @@ def run_eval(cfg: EvalConfig, progress: Callable[[str], None] = print) -> list[E
                 cfg.episode_timeout_s,
                 cfg.deterministic,
                 world=cfg.world,
+                record=s == plotted,
             ),
             failed=lambda err: EpisodeRecord(m.key, s, False, "crashed", None, error=err),
         )

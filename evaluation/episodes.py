@@ -239,11 +239,13 @@ def run_episode(
     timeout_s: float = DEFAULT_EPISODE_TIMEOUT_S,
     deterministic: bool = False,
     world: str = "door",
+    record: bool = True,
 ) -> EpisodeRecord:
     """Fly ``mission_path`` on ``seed`` in the embedded SITL's ``world`` with ``i2s-flight
     mission`` in a child process (``--deterministic``: on the simulator's frames,
-    reproducible)."""
+    reproducible; ``record=False``: ``--no-record``, no flight.rrd)."""
     args = ("--world", world) + (("--deterministic",) if deterministic else ())
+    args += () if record else ("--no-record",)
     run = run_mission_process(
         mission_path, seed, out / "runs" / method_key / str(seed), timeout_s, extra_args=args
     )

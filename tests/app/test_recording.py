@@ -240,3 +240,20 @@ def test_view_builds_a_run_s_recording_and_names_an_eval_folder_s_episodes(tmp_p
     assert result.exit_code == 2 and "not in" in result.output
     result = runner.invoke(app, ["view", str(tmp_path / "nowhere"), "--no-serve"])
     assert result.exit_code == 2 and "no such folder" in result.output
+
+
+def test_an_arm_s_twists_and_wrist_pose_are_recorded(tmp_path: Path) -> None:
+    from i2s_flight.app.recording import FlightRecording
+
+    rec = FlightRecording([file_sink(tmp_path / RECORDING_NAME)])
+    T = np.eye(4)
+    for i in range(5):
+        T[:3, 3] = [0.3, 0.01 * i, 0.2]
+        rec.record({"t_s": 0.1 * i, "kind": "telemetry", "T_base_cam": T.tolist()})
+        twist = {"v_cam_m_s": [0.01, 0.0, 0.02], "w_cam_rad_s": [0.0, 0.0, 0.1]}
+        rec.record({"t_s": 0.1 * i, "kind": "setpoint", "requested": twist, "sent": twist})
+    rec.close()
+    streams = read_streams(tmp_path / RECORDING_NAME)
+    assert streams["/world/vehicle"] == pytest.approx([0.1 * i for i in range(5)])
+    sent = _scalars(tmp_path / RECORDING_NAME, "/signals/setpoint/sent")
+    assert sent[0] == pytest.approx([0.01, 0.0, 0.02, 0.0, 0.0, 0.1])  # v then w, camera frame
