@@ -69,6 +69,7 @@ def run_episode(path: Path, endpoint: str, seed: int, method: str, out: Path) ->
             out=out,
             live=False,
             plots=False,
+            record=False,  # timed episodes: no flight.rrd (its worker shares the CPU)
         )
     )
     wall = time.monotonic() - t0
