@@ -18,6 +18,10 @@ the OS kept the writer thread off the CPU); usually all but the last few millise
 cut too. :meth:`FlightLog.close` (or interpreter exit) drains the queue, fsyncs and closes.
 :func:`read_log` drops a truncated last line.
 
+Taps: ``FlightLog.listeners`` see each record as it is queued, ``RunFolder.image_listeners``
+each image once written; the flight's Rerun recording (:mod:`.recorder`) is fed from them,
+and each tap only queues what it is given.
+
 Record kinds and the fields their helpers write:
 
 - ``setpoint``: ``requested``/``sent`` (``v_body_frd_m_s``, ``yaw_rate_rad_s``),
