@@ -15,7 +15,8 @@ Entities (NED world frame, metres, seconds):
   servo reached for it (``images/subgoals/``, ``images/reached/``);
 - ``world/vehicle`` (the estimated pose: ``telemetry`` records), ``world/trajectory/
   estimated``; ``world/trajectory/true`` and ``world/door`` from the SITL judge's record
-  (``judge.json``), ``world/camera_true`` from a privileged frame's true pose;
+  (``judge.json``), ``world/camera_true`` from a privileged frame's true pose; an arm
+  mission's ``world/scene`` (its objects as boxes) and ``world/goal_camera``;
 - ``signals/setpoint/{requested,sent}`` (one series per axis: forward, right, down m/s
   and yaw rate rad/s; an arm's camera twist), ``signals/photometric_error``,
   ``signals/speeds`` (``speed_m_s``, ``rot_speed_rad_s``), ``signals/subgoal``;
@@ -58,6 +59,11 @@ _ARM_AXES = tuple(
     for key in ("v_cam_m_s", "w_cam_rad_s")
     for k, axis in enumerate("xyz")
 )
+
+
+def _xyzw(q_wxyz: Any) -> list[float]:
+    w, x, y, z = (float(v) for v in q_wxyz)
+    return [x, y, z, w]
 
 
 def _rr() -> Any:
@@ -301,6 +307,45 @@ class FlightRecording:
 
     def _record_event(self, r: Mapping[str, Any]) -> None:
         self._text(str(r.get("message", "")), "DEBUG")
+        world = r.get("world")
+        if isinstance(world, Mapping) and isinstance(world.get("objects"), list):
+            self.arm_scene(world)  # an arm mission's "connected" event: the simulator's scene
+
+    def arm_scene(self, world: Mapping[str, Any]) -> None:
+        """The arm simulator's scene (its ``world`` query, in the base frame): each object
+        as a box of its size (static), and the pre-grasp camera pose as a point."""
+        rr = self.rr
+        objects = [o for o in world.get("objects", []) if isinstance(o, Mapping)]
+        try:
+            centers = [[float(v) for v in o["p_m"]] for o in objects]
+            half = [[float(v) / 2.0 for v in o["size_m"]] for o in objects]
+            quats = [rr.Quaternion(xyzw=_xyzw(o.get("q_wxyz", (1, 0, 0, 0)))) for o in objects]
+            colors = [[int(255 * float(c)) for c in o.get("rgb", (0.6, 0.6, 0.6))] for o in objects]
+        except (KeyError, TypeError, ValueError):
+            return
+        if objects:
+            labels = [str(o.get("name", "")) for o in objects]
+            self.stream.log(
+                "world/scene",
+                rr.Boxes3D(
+                    centers=centers,
+                    half_sizes=half,
+                    quaternions=quats,
+                    colors=colors,
+                    labels=labels,
+                    fill_mode="solid",
+                ),
+                static=True,
+            )
+            self._count("scene")
+        goal = world.get("T_base_cam_goal")
+        if isinstance(goal, list) and len(goal) == 16:
+            p = [float(goal[3]), float(goal[7]), float(goal[11])]  # row-major 4x4
+            self.stream.log(
+                "world/goal_camera",
+                rr.Points3D([p], colors=[(40, 200, 80)], radii=0.01, labels=["pre-grasp"]),
+                static=True,
+            )
 
     def _record_fault(self, r: Mapping[str, Any]) -> None:
         error = r.get("error")

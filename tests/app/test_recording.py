@@ -246,6 +246,10 @@ def test_an_arm_s_twists_and_wrist_pose_are_recorded(tmp_path: Path) -> None:
     from i2s_flight.app.recording import FlightRecording
 
     rec = FlightRecording([file_sink(tmp_path / RECORDING_NAME)])
+    cube = {"name": "red_cube", "shape": "box", "p_m": [0.4, 0.0, 0.02], "q_wxyz": [1, 0, 0, 0]}
+    world = {"objects": [{**cube, "size_m": [0.04] * 3, "rgb": [1, 0, 0]}]}
+    world["T_base_cam_goal"] = [1, 0, 0, 0.4, 0, 1, 0, 0, 0, 0, 1, 0.2, 0, 0, 0, 1]
+    rec.record({"t_s": 0.0, "kind": "event", "message": "connected", "world": world})
     T = np.eye(4)
     for i in range(5):
         T[:3, 3] = [0.3, 0.01 * i, 0.2]
@@ -257,3 +261,5 @@ def test_an_arm_s_twists_and_wrist_pose_are_recorded(tmp_path: Path) -> None:
     assert streams["/world/vehicle"] == pytest.approx([0.1 * i for i in range(5)])
     sent = _scalars(tmp_path / RECORDING_NAME, "/signals/setpoint/sent")
     assert sent[0] == pytest.approx([0.01, 0.0, 0.02, 0.0, 0.0, 0.1])  # v then w, camera frame
+    assert streams["/world/scene"] == [] and streams["/world/goal_camera"] == []  # static
+    assert rec.counts["scene"] == 1
