@@ -315,6 +315,8 @@ class FlightRecording:
         """The arm simulator's scene (its ``world`` query, in the base frame): each object
         as a box of its size (static), and the pre-grasp camera pose as a point."""
         rr = self.rr
+        # The arm's base frame has z up (the drone's world is NED, z down).
+        self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         objects = [o for o in world.get("objects", []) if isinstance(o, Mapping)]
         try:
             centers = [[float(v) for v in o["p_m"]] for o in objects]
