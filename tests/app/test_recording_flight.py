@@ -110,7 +110,7 @@ def _stop(proc: subprocess.Popen[str], sig: int) -> str:
 
 
 def test_a_kill_9_mid_flight_leaves_a_recording_the_reader_opens(tmp_path: Path) -> None:
-    proc, out = _start(tmp_path)
+    proc, out = _start(tmp_path, mission=SERVO_MISSION)  # a camera mission: it opens one
     try:
         run = _wait_hold(out, proc)
         time.sleep(2.0)  # in the hold: camera frames, telemetry and setpoints streaming
