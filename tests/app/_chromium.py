@@ -92,7 +92,10 @@ class Chromium:
             "sessionId"
         ]
         time.sleep(wait_s)  # the viewer's wasm loads and the streams arrive in real time
-        data = self.call("Page.captureScreenshot", {"format": "png"}, session=session)["data"]
+        # A software-rendered page on a loaded machine can take a while to paint.
+        data = self.call(
+            "Page.captureScreenshot", {"format": "png"}, session=session, timeout_s=120.0
+        )["data"]
         return base64.b64decode(data)
 
     def close(self) -> None:
