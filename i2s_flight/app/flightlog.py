@@ -18,6 +18,10 @@ the OS kept the writer thread off the CPU); usually all but the last few millise
 cut too. :meth:`FlightLog.close` (or interpreter exit) drains the queue, fsyncs and closes.
 :func:`read_log` drops a truncated last line.
 
+Taps: ``FlightLog.listeners`` see each record as it is queued, ``RunFolder.image_listeners``
+each image once written; the flight's Rerun recording (:mod:`.recorder`) is fed from them,
+and each tap only queues what it is given.
+
 Record kinds and the fields their helpers write:
 
 - ``setpoint``: ``requested``/``sent`` (``v_body_frd_m_s``, ``yaw_rate_rad_s``),
@@ -146,6 +150,9 @@ class FlightLog:
             daemon=True,  # closed at exit by _close_open_logs, before daemons are stopped
         )
         self.lines_written = 0  # lines accepted (queued); the writer thread writes them in order
+        # Taps that see each record as it is queued (the live recording's): each must only
+        # queue it, never wait, as write() runs on the control loop.
+        self.listeners: list[Callable[[dict[str, Any]], None]] = []
         self._writer.start()
         _OPEN_LOGS.add(self)
         self.event(
@@ -182,7 +189,13 @@ class FlightLog:
                 raise OSError(f"FlightLog {self.path}: the writer failed: {self._error}")
             self._queue.put((line, kind == "fault"))
             self.lines_written += 1
+        for listener in self.listeners:
+            listener(record)
         return record
+
+    def now(self) -> float:
+        """The log's clock (``t_s`` of a record written now)."""
+        return float(self._clock())
 
     # Helpers, one per kind: the fields other modules and plot_run() rely on.
 
@@ -395,6 +408,7 @@ class RunFolder:
             raise FileExistsError(f"RunFolder: no free folder name for {root / base}")
         self.path = path
         self.name = slug
+        self.image_listeners: list[Callable[[Path, np.ndarray], None]] = []
 
     @classmethod
     def existing(cls, path: str | Path) -> RunFolder:
@@ -405,6 +419,7 @@ class RunFolder:
         run = cls.__new__(cls)
         run.path = p
         run.name = p.name.split("_", 1)[-1]
+        run.image_listeners = []
         return run
 
     @property
@@ -449,6 +464,8 @@ class RunFolder:
         full.parent.mkdir(parents=True, exist_ok=True)
         if not cv2.imwrite(str(full), np.ascontiguousarray(out)):
             raise OSError(f"RunFolder.save_image: cv2.imwrite failed for {full}")
+        for listener in self.image_listeners:  # the live recording's tap: it only queues
+            listener(rel, img)
         return rel
 
     def write_summary(self, summary: Mapping[str, Any]) -> Path:
