@@ -251,7 +251,7 @@ def _apply_geofence(
 
 
 def _hold(cmd: BodyVelocityCommand, reason: str, finite: bool) -> GovernorResult:
-    if finite and not np.any(cmd.v_body_frd_m_s) and cmd.yaw_rate_rad_s == 0.0:
+    if finite and not np.any(cmd.v_level_frd_m_s) and cmd.yaw_rate_rad_s == 0.0:
         return GovernorResult(cmd, (), False)  # already a hold: nothing was changed
     held = BodyVelocityCommand(np.zeros(3), 0.0, cmd.stamp_s, cmd.source)
     return GovernorResult(held, (reason,), True)
@@ -270,7 +270,7 @@ def govern(
     time since it was sent, ``vehicle`` the latest telemetry or ``None`` when it is missing
     or too old. See the module docstring for the steps and their order.
     """
-    v_req = cmd.v_body_frd_m_s
+    v_req = cmd.v_level_frd_m_s
     yaw_req = float(cmd.yaw_rate_rad_s)
 
     # 1. Non-finite request -> hold.
@@ -291,7 +291,7 @@ def govern(
 
     # 4. Slew relative to the previous sent command (itself brought within the limits).
     if previous is not None:
-        v_prev = previous.v_body_frd_m_s
+        v_prev = previous.v_level_frd_m_s
         yaw_prev = float(previous.yaw_rate_rad_s)
         if bool(np.all(np.isfinite(v_prev))) and math.isfinite(yaw_prev):
             v_prev, yaw_prev = _clip_speeds(v_prev, yaw_prev, limits, None)

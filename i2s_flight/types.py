@@ -150,20 +150,21 @@ class Twist:
 
 @dataclass(frozen=True)
 class BodyVelocityCommand:
-    """What a multirotor can be commanded: body FRD velocity and yaw rate.
+    """What a multirotor can be commanded: a velocity and a yaw rate.
 
-    PX4 rotates a BODY_NED velocity by yaw only, so ``v_body_frd_m_s`` is taken in the
-    yaw-aligned, level frame on the wire: z stays down.
+    PX4 rotates a BODY_NED velocity by yaw only, so the velocity is taken in the level,
+    yaw-aligned frame (forward, right, down; z stays down), not the tilted body FRD: hence
+    ``v_level_frd_m_s`` (it was ``v_body_frd_m_s``, issue 17).
     """
 
-    v_body_frd_m_s: np.ndarray
+    v_level_frd_m_s: np.ndarray
     yaw_rate_rad_s: float
     stamp_s: float = 0.0
     source: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(
-            self, "v_body_frd_m_s", np.asarray(self.v_body_frd_m_s, dtype=np.float64).reshape(3)
+            self, "v_level_frd_m_s", np.asarray(self.v_level_frd_m_s, dtype=np.float64).reshape(3)
         )
 
     @classmethod

@@ -271,10 +271,10 @@ class ControlTarget:
 
     @classmethod
     def velocity_body(
-        cls, v_body_frd_m_s: np.ndarray, yaw_now_rad: float, yaw_rate_rad_s: float = 0.0
+        cls, v_level_frd_m_s: np.ndarray, yaw_now_rad: float, yaw_rate_rad_s: float = 0.0
     ) -> ControlTarget:
         """MAV_FRAME_BODY_NED velocity as PX4 takes it: rotated by the current yaw only, z stays down."""
-        vx, vy, vz = _vec3("ControlTarget.velocity_body v_body_frd_m_s", v_body_frd_m_s).tolist()
+        vx, vy, vz = _vec3("ControlTarget.velocity_body v_level_frd_m_s", v_level_frd_m_s).tolist()
         c, s = math.cos(yaw_now_rad), math.sin(yaw_now_rad)
         return cls.velocity(np.array([c * vx - s * vy, s * vx + c * vy, vz]), yaw_rate_rad_s)
 

@@ -84,7 +84,7 @@ def command_vector(cmd: Any) -> np.ndarray:
     """A logged command as [forward, right, down, yaw rate] (NaN where missing/"nan")."""
     if not isinstance(cmd, dict):
         return np.full(4, np.nan)
-    v = cmd.get("v_body_frd_m_s")
+    v = cmd.get("v_level_frd_m_s")
     v = list(v) if isinstance(v, (list, tuple)) and len(v) == 3 else [math.nan] * 3
     return np.array([_f(x) for x in v] + [_f(cmd.get("yaw_rate_rad_s"))])
 

@@ -24,7 +24,7 @@ and each tap only queues what it is given.
 
 Record kinds and the fields their helpers write:
 
-- ``setpoint``: ``requested``/``sent`` (``v_body_frd_m_s``, ``yaw_rate_rad_s``),
+- ``setpoint``: ``requested``/``sent`` (``v_level_frd_m_s``, ``yaw_rate_rad_s``),
   ``reasons``, ``clipped``, ``source``
 - ``telemetry``: ``p_ned_m``, ``v_ned_m_s``, ``yaw_rad``, ``in_air``, ``stamp_s``
 - ``servo``: ``step``, ``subgoal``, ``photometric_error``, ``v_m_s``, ``w_rad_s``,
@@ -99,7 +99,7 @@ def to_jsonable(obj: Any) -> Any:
 
 def _command(cmd: BodyVelocityCommand) -> dict[str, Any]:
     return {
-        "v_body_frd_m_s": to_jsonable(cmd.v_body_frd_m_s),
+        "v_level_frd_m_s": to_jsonable(cmd.v_level_frd_m_s),
         "yaw_rate_rad_s": to_jsonable(float(cmd.yaw_rate_rad_s)),
     }
 
@@ -371,7 +371,21 @@ def iter_log(path: str | Path) -> Iterator[dict[str, Any]]:
             if i == last:
                 return  # truncated by a kill: everything before it is intact
             raise ValueError(f"{path}:{i + 1}: not a JSON object line: {e}") from None
-        yield record
+        yield _migrated(record)
+
+
+# A setpoint's velocity was logged as ``v_body_frd_m_s`` until 2026-12-21; it is taken in
+# the level, yaw-aligned frame (z down), not PX4's body FRD, and is named so now. Old logs
+# read as new ones.
+_OLD_VELOCITY_KEY, VELOCITY_KEY = "v_body_frd_m_s", "v_level_frd_m_s"
+
+
+def _migrated(record: dict[str, Any]) -> dict[str, Any]:
+    for side in ("requested", "sent"):
+        cmd = record.get(side)
+        if isinstance(cmd, dict) and _OLD_VELOCITY_KEY in cmd:
+            cmd[VELOCITY_KEY] = cmd.pop(_OLD_VELOCITY_KEY)
+    return record
 
 
 def read_log(path: str | Path, kinds: Iterable[str] | None = None) -> list[dict[str, Any]]:

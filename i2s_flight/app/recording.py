@@ -49,9 +49,9 @@ TRAJECTORY_EVERY_S = 0.5
 carries the whole line so far, so the viewer shows the path up to the time cursor."""
 
 _DRONE_AXES = (
-    ("forward_m_s", "v_body_frd_m_s", 0),
-    ("right_m_s", "v_body_frd_m_s", 1),
-    ("down_m_s", "v_body_frd_m_s", 2),
+    ("forward_m_s", "v_level_frd_m_s", 0),
+    ("right_m_s", "v_level_frd_m_s", 1),
+    ("down_m_s", "v_level_frd_m_s", 2),
     ("yaw_rate_rad_s", "yaw_rate_rad_s", None),
 )
 _ARM_AXES = tuple(

@@ -72,7 +72,7 @@ def _setpoint_axes(setpoints: list[dict[str, Any]]) -> tuple[list[str], list[Any
         ]
         return labels, comps
     labels = ["forward (m/s)", "right (m/s)", "down (m/s)", "yaw rate (rad/s)"]
-    comps = [getter("v_body_frd_m_s", k) for k in range(3)] + [getter("yaw_rate_rad_s", 0)]
+    comps = [getter("v_level_frd_m_s", k) for k in range(3)] + [getter("yaw_rate_rad_s", 0)]
     return labels, comps
 
 

@@ -172,7 +172,7 @@ class FlightRuntime(RuntimeCore[BodyVelocityCommand]):
     def command_twist(self, twist: Twist, source: str) -> None:
         """A 4-DoF controller's "body_frd" twist as the body velocity command."""
         cmd = body_command_from_twist(twist, self.now(), source)
-        if not (np.all(np.isfinite(cmd.v_body_frd_m_s)) and math.isfinite(cmd.yaw_rate_rad_s)):
+        if not (np.all(np.isfinite(cmd.v_level_frd_m_s)) and math.isfinite(cmd.yaw_rate_rad_s)):
             raise ValueError(f"command_twist: non-finite command {cmd}")
         self.command(cmd)
 

@@ -231,9 +231,9 @@ def ready_check(
 
 def check_command(cmd: BodyVelocityCommand) -> None:
     """Refuse to put NaN or infinity on the wire; the message names the field."""
-    if not np.all(np.isfinite(cmd.v_body_frd_m_s)):
+    if not np.all(np.isfinite(cmd.v_level_frd_m_s)):
         raise ValueError(
-            f"BodyVelocityCommand.v_body_frd_m_s: must be finite, got {cmd.v_body_frd_m_s}"
+            f"BodyVelocityCommand.v_level_frd_m_s: must be finite, got {cmd.v_level_frd_m_s}"
         )
     if not math.isfinite(cmd.yaw_rate_rad_s):
         raise ValueError(

@@ -448,7 +448,7 @@ class MavlinkAutopilot(MavlinkReceiver, MavlinkCommands):
 
     def _send_setpoint(self, cmd: BodyVelocityCommand) -> None:
         assert self.dialect is not None
-        vx, vy, vz = (float(v) for v in cmd.v_body_frd_m_s)
+        vx, vy, vz = (float(v) for v in cmd.v_level_frd_m_s)
         self._tx.set_position_target_local_ned_send(
             int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF,
             self._target[0],

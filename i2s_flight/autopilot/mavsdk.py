@@ -101,7 +101,7 @@ def _mode_name(flight_mode: Any) -> str:
 
 def to_velocity_body_yawspeed(cmd: BodyVelocityCommand) -> VelocityBodyYawspeed:
     """Our rad/s yaw rate to MAVSDK's deg/s."""
-    fwd, right, down = (float(v) for v in cmd.v_body_frd_m_s)
+    fwd, right, down = (float(v) for v in cmd.v_level_frd_m_s)
     return VelocityBodyYawspeed(fwd, right, down, math.degrees(cmd.yaw_rate_rad_s))
 
 

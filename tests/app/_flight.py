@@ -291,7 +291,7 @@ async def wait_for(
 
 def vec(cmd: dict[str, Any]) -> np.ndarray:
     """A logged command as [forward, right, down, yaw rate] (NaN for "nan" strings)."""
-    v = [float(x) for x in cmd["v_body_frd_m_s"]]
+    v = [float(x) for x in cmd["v_level_frd_m_s"]]
     return np.array([*v, float(cmd["yaw_rate_rad_s"])])
 
 

@@ -85,5 +85,5 @@ async def test_the_drone_stream_holds_on_a_stale_camera_unless_the_command_is_a_
     await rt._send_one(0.05)
     (sent,) = v.sent
     assert sent.source == sent_source
-    speed = float(np.linalg.norm(sent.v_body_frd_m_s))
+    speed = float(np.linalg.norm(sent.v_level_frd_m_s))
     assert (speed > 0.0) == (sent_source == "forward") and math.isfinite(speed)

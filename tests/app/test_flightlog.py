@@ -172,8 +172,8 @@ def test_records_and_helpers(tmp_path: Path) -> None:
     ]
     sp = recs[1]
     assert sp["t_s"] == 10.5
-    assert sp["requested"] == {"v_body_frd_m_s": [3.0, 0.0, 0.0], "yaw_rate_rad_s": "nan"}
-    assert sp["sent"] == {"v_body_frd_m_s": [0.0, 0.0, 0.0], "yaw_rate_rad_s": 0.0}
+    assert sp["requested"] == {"v_level_frd_m_s": [3.0, 0.0, 0.0], "yaw_rate_rad_s": "nan"}
+    assert sp["sent"] == {"v_level_frd_m_s": [0.0, 0.0, 0.0], "yaw_rate_rad_s": 0.0}
     assert sp["reasons"] == ["nan"] and sp["clipped"] is True and sp["source"] == "rtvs"
     assert recs[2]["t_s"] == 11.0 and recs[2]["p_ned_m"] == [1.0, 2.0, -1.5]
     assert recs[2]["in_air"] is True
@@ -290,3 +290,12 @@ def test_plot_run_draws_an_arms_camera_twist_setpoints(tmp_path: Path) -> None:
     assert [p.name for p in paths] == ["setpoints.png"]
     img = cv2.imread(str(paths[0]))
     assert img is not None and img.std() > 5
+
+
+def test_a_log_from_before_the_rename_reads_with_the_new_velocity_key(tmp_path: Path) -> None:
+    """Setpoints were logged as ``v_body_frd_m_s`` until the level frame got its name."""
+    path = tmp_path / "flight.jsonl"
+    old = {"kind": "setpoint", "t_s": 1.0, "requested": {"v_body_frd_m_s": [1.0, 0.0, 0.0]}}
+    path.write_text(json.dumps(old) + "\n")
+    (rec,) = read_log(path)
+    assert rec["requested"] == {"v_level_frd_m_s": [1.0, 0.0, 0.0]}

@@ -124,7 +124,7 @@ async def test_a_frozen_position_holds_with_heartbeats_alive_and_flight_resumes(
     resumed = [r for r in setpoints if unfreeze + 0.4 <= r["t_s"] <= end]
     assert len(resumed) >= 20
     assert all(
-        "stale" not in r["reasons"] and r["sent"]["v_body_frd_m_s"][0] > 0.1 for r in resumed
+        "stale" not in r["reasons"] and r["sent"]["v_level_frd_m_s"][0] > 0.1 for r in resumed
     )
     assert marks["speed_after"] > 0.2
 
@@ -167,7 +167,7 @@ MOVING = BodyVelocityCommand(np.array([0.4, 0.0, 0.0]), 0.0)
 
 
 def is_zero_command(cmd: BodyVelocityCommand) -> bool:
-    return not np.any(cmd.v_body_frd_m_s) and cmd.yaw_rate_rad_s == 0.0
+    return not np.any(cmd.v_level_frd_m_s) and cmd.yaw_rate_rad_s == 0.0
 
 
 def test_on_the_wall_an_old_position_makes_the_governor_hold_despite_heartbeats() -> None:

@@ -126,7 +126,7 @@ def test_dofspec_camera6_and_multirotor4() -> None:
     # a camera twist the vehicle can make projects back onto its DoF exactly
     np.testing.assert_allclose(m4.project_camera_twist(m4.camera_twist(q)), q, atol=1e-12)
     cmd = body_command_from_twist(tw, stamp_s=2.0, source="rtvs")
-    np.testing.assert_allclose(cmd.v_body_frd_m_s, q[:3])
+    np.testing.assert_allclose(cmd.v_level_frd_m_s, q[:3])
     assert cmd.yaw_rate_rad_s == pytest.approx(0.25) and cmd.source == "rtvs"
 
 

@@ -101,12 +101,13 @@ def v_ned_xy(v_body: np.ndarray, yaw: float) -> np.ndarray:
 
 def same(a: BodyVelocityCommand, b: BodyVelocityCommand) -> bool:
     return bool(
-        np.array_equal(a.v_body_frd_m_s, b.v_body_frd_m_s) and a.yaw_rate_rad_s == b.yaw_rate_rad_s
+        np.array_equal(a.v_level_frd_m_s, b.v_level_frd_m_s)
+        and a.yaw_rate_rad_s == b.yaw_rate_rad_s
     )
 
 
 def assert_within_limits(out: BodyVelocityCommand, limits: SafetyLimits) -> None:
-    v, w = out.v_body_frd_m_s, out.yaw_rate_rad_s
+    v, w = out.v_level_frd_m_s, out.yaw_rate_rad_s
     assert np.all(np.isfinite(v)) and math.isfinite(w)
     assert math.hypot(v[0], v[1]) <= limits.max_speed_xy_m_s + TOL
     assert -limits.max_speed_up_m_s - TOL <= v[2] <= limits.max_speed_down_m_s + TOL
@@ -159,7 +160,7 @@ def test_slew_is_respected_unless_the_fence_overrides(
     cmd = data.draw(cmd_st(st.floats(-4.0, 4.0)))
     res = govern(cmd, previous, dt, vehicle, limits)
     assume(not (set(res.reasons) & OVERRIDES))
-    dv = res.command.v_body_frd_m_s - previous.v_body_frd_m_s
+    dv = res.command.v_level_frd_m_s - previous.v_level_frd_m_s
     assert np.linalg.norm(dv) <= limits.max_accel_m_s2 * dt + TOL
     dw = res.command.yaw_rate_rad_s - previous.yaw_rate_rad_s
     assert abs(dw) <= limits.max_yaw_accel_rad_s2 * dt + TOL
@@ -180,7 +181,7 @@ def test_at_or_beyond_the_fence_nothing_moves_further_out(
     vehicle: VehicleSnapshot,
     limits: SafetyLimits,
 ) -> None:
-    out = govern(cmd, previous, dt, vehicle, limits).command.v_body_frd_m_s
+    out = govern(cmd, previous, dt, vehicle, limits).command.v_level_frd_m_s
     p, m = vehicle.p_ned_m, limits.fence_margin_m
     r = math.hypot(p[0], p[1])
     if r >= limits.geofence_radius_m - m and r > 0:
@@ -205,7 +206,7 @@ def test_an_already_legal_command_is_sent_unchanged(
         dv = data.draw(st.lists(st.floats(-1, 1), min_size=3, max_size=3).map(np.array))
         n = np.linalg.norm(dv)
         dv = dv / n * frac * limits.max_accel_m_s2 * dt if n > 0 else dv * 0
-        prev_v, prev_w = cmd.v_body_frd_m_s - dv, cmd.yaw_rate_rad_s
+        prev_v, prev_w = cmd.v_level_frd_m_s - dv, cmd.yaw_rate_rad_s
         previous = BodyVelocityCommand(prev_v, prev_w)
         # Keep previous inside the limits too (else it is clipped before the slew test).
         assume(math.hypot(prev_v[0], prev_v[1]) <= limits.max_speed_xy_m_s)
@@ -253,7 +254,7 @@ def test_nan_or_inf_anywhere_holds() -> None:
     for v, w in [((math.nan, 0, 0), 0.0), ((0, math.inf, 0), 0.0), ((0, 0, 0), -math.inf)]:
         res = govern(BodyVelocityCommand(np.array(v, float), w), None, 0.05, HOME, SafetyLimits())
         assert res.reasons == ("nan",)
-        assert np.array_equal(res.command.v_body_frd_m_s, np.zeros(3))
+        assert np.array_equal(res.command.v_level_frd_m_s, np.zeros(3))
         assert res.command.yaw_rate_rad_s == 0.0
 
 
@@ -263,7 +264,7 @@ def test_no_telemetry_holds_and_a_hold_passes_unchanged() -> None:
     bad = VehicleSnapshot(np.array([0.0, math.nan, -1.0]), 0.0, np.zeros(3), True)
     res = govern(moving, None, 0.05, bad, SafetyLimits())
     assert res.reasons == ("telemetry_nan",)
-    assert np.array_equal(res.command.v_body_frd_m_s, np.zeros(3))
+    assert np.array_equal(res.command.v_level_frd_m_s, np.zeros(3))
     hold = BodyVelocityCommand.hold()
     assert govern(hold, None, 0.05, None, SafetyLimits()).reasons == ()
 
@@ -272,14 +273,14 @@ def test_speed_limits_keep_direction() -> None:
     lim = SafetyLimits()
     res = govern(BodyVelocityCommand(np.array([3.0, 4.0, -2.0]), 5.0), None, 0.1, HOME, lim)
     assert res.reasons == ("speed_xy", "speed_up", "yaw_rate")
-    np.testing.assert_allclose(res.command.v_body_frd_m_s, [0.6, 0.8, -0.5])
+    np.testing.assert_allclose(res.command.v_level_frd_m_s, [0.6, 0.8, -0.5])
     assert res.command.yaw_rate_rad_s == pytest.approx(0.8)
     res = govern(BodyVelocityCommand(np.array([0.0, 0.0, 2.0]), -5.0), None, 0.1, HOME, lim)
     assert res.reasons == ("speed_down", "yaw_rate")
-    assert res.command.v_body_frd_m_s[2] == 0.5 and res.command.yaw_rate_rad_s == -0.8
+    assert res.command.v_level_frd_m_s[2] == 0.5 and res.command.yaw_rate_rad_s == -0.8
     # Huge but finite values: clipped with their direction, no overflow.
     res = govern(BodyVelocityCommand(np.array([1e308, -1e308, 0.0]), 0.0), None, 0.1, HOME, lim)
-    np.testing.assert_allclose(res.command.v_body_frd_m_s[:2], [math.sqrt(0.5), -math.sqrt(0.5)])
+    np.testing.assert_allclose(res.command.v_level_frd_m_s[:2], [math.sqrt(0.5), -math.sqrt(0.5)])
 
 
 def test_slew_steps_toward_the_request() -> None:
@@ -287,12 +288,12 @@ def test_slew_steps_toward_the_request() -> None:
     prev = BodyVelocityCommand(np.zeros(3), 0.0)
     res = govern(BodyVelocityCommand(np.array([0.8, 0.0, 0.0]), 0.5), prev, 0.1, HOME, lim)
     assert res.reasons == ("slew", "yaw_slew")
-    np.testing.assert_allclose(res.command.v_body_frd_m_s, [0.1, 0.0, 0.0])
+    np.testing.assert_allclose(res.command.v_level_frd_m_s, [0.1, 0.0, 0.0])
     assert res.command.yaw_rate_rad_s == pytest.approx(0.2)
     # A bad dt allows no change at all.
     for dt in (0.0, -1.0, math.nan, math.inf):
         res = govern(BodyVelocityCommand(np.array([0.8, 0, 0]), 0.0), prev, dt, HOME, lim)
-        np.testing.assert_array_equal(res.command.v_body_frd_m_s, np.zeros(3))
+        np.testing.assert_array_equal(res.command.v_level_frd_m_s, np.zeros(3))
 
 
 def test_fence_radius_uses_yaw_only_rotation() -> None:
@@ -303,13 +304,13 @@ def test_fence_radius_uses_yaw_only_rotation() -> None:
     res = govern(fwd, None, 0.05, veh, lim)
     assert res.reasons == ("geofence_radius",)
     # East component removed; right (= south in NED, -north) and down kept.
-    np.testing.assert_allclose(res.command.v_body_frd_m_s, [0.0, 0.3, 0.1], atol=1e-12)
+    np.testing.assert_allclose(res.command.v_level_frd_m_s, [0.0, 0.3, 0.1], atol=1e-12)
     back = BodyVelocityCommand(np.array([-0.5, 0.3, 0.0]), 0.0)  # backward = west = inward
     assert govern(back, None, 0.05, veh, lim).reasons == ()
     # Facing north, "right" is east: outward.
     veh_n = at_rest((0.0, 9.6, -1.5), yaw=0.0)
     res = govern(BodyVelocityCommand(np.array([0.2, 0.5, 0.0]), 0.0), None, 0.05, veh_n, lim)
-    np.testing.assert_allclose(res.command.v_body_frd_m_s, [0.2, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(res.command.v_level_frd_m_s, [0.2, 0.0, 0.0], atol=1e-12)
     # Well inside: nothing happens.
     assert govern(fwd, None, 0.05, at_rest((0.0, 9.0, -1.5), math.pi / 2), lim).reasons == ()
 

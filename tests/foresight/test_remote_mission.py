@@ -83,7 +83,7 @@ def _landed_safely(summary: dict[str, Any]) -> None:
 
 
 def _is_zero(cmd: dict[str, Any]) -> bool:
-    return max(abs(v) for v in cmd["v_body_frd_m_s"]) < 1e-9 and abs(cmd["yaw_rate_rad_s"]) < 1e-9
+    return max(abs(v) for v in cmd["v_level_frd_m_s"]) < 1e-9 and abs(cmd["yaw_rate_rad_s"]) < 1e-9
 
 
 def _goal_png(tmp: Path) -> Path:

@@ -35,7 +35,7 @@ HOLD = (0.0, 0.0, 0.0, 0.0)
 
 
 def cmd(v: tuple[float, float, float, float]) -> dict[str, Any]:
-    return {"v_body_frd_m_s": [*v[:3]], "yaw_rate_rad_s": v[3]}
+    return {"v_level_frd_m_s": [*v[:3]], "yaw_rate_rad_s": v[3]}
 
 
 def sp(t: float, req: tuple = SERVO, sent: tuple | None = None, source: str = "servo") -> dict:
@@ -97,7 +97,7 @@ def test_setpoint_outside_a_limit_is_caught(sent: tuple, why: str) -> None:
 
 def test_setpoint_logged_as_a_nan_string_is_caught() -> None:
     bad = sp(0.0)
-    bad["sent"]["v_body_frd_m_s"][0] = "nan"  # how the flight log writes a NaN
+    bad["sent"]["v_level_frd_m_s"][0] = "nan"  # how the flight log writes a NaN
     assert not check_setpoint_limits([mission([bad])]).ok
 
 
