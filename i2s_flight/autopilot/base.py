@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -227,6 +227,44 @@ def ready_check(
         return not missing
 
     return ready
+
+
+#: Between two ARMs while the autopilot answers "not yet" (pre-arm checks failing).
+ARM_RETRY_S = 0.5
+
+
+async def arm_until_accepted(
+    send_arm: Callable[[], Awaitable[None]],
+    *,
+    not_yet: frozenset[str],
+    left_s: Callable[[], float],
+    reason: Callable[[], str],
+    sleep: Callable[[float], Awaitable[None]],
+    timeout_s: float,
+    logger: logging.Logger,
+) -> None:
+    """ARM again every :data:`ARM_RETRY_S` while the refusal's result is in ``not_yet``
+    (issue 16 #2: a cold PX4 answers TEMPORARILY_REJECTED for ~4.3 s, MAVSDK reports it
+    as COMMAND_DENIED; ArduCopter FAILED for ~42 s), saying so once with the autopilot's
+    ``reason()`` (its last STATUSTEXT, which may follow the answer: said after the pause);
+    a refusal that is final, or one at the end of ``left_s()``, raises CommandDenied with it."""
+    said = False
+    while True:
+        try:
+            await send_arm()
+            return
+        except CommandDenied as e:
+            if e.result not in not_yet or left_s() <= ARM_RETRY_S:
+                raise CommandDenied(e.command, e.result, reason()) from None
+            await sleep(ARM_RETRY_S)
+            if not said:
+                logger.info(
+                    "arm: %s (%s); asking again until %g s have passed",
+                    e.result,
+                    reason() or "no reason given",
+                    timeout_s,
+                )
+                said = True
 
 
 def check_command(cmd: BodyVelocityCommand) -> None:

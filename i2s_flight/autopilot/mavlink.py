@@ -30,11 +30,11 @@ from i2s_flight.autopilot.base import (
     LANDED_ON_GROUND,
     LANDED_UNKNOWN,
     AutopilotError,
-    CommandDenied,
     ConnectionTimeout,
     NotConnected,
     NotReady,
     StateTimeout,
+    arm_until_accepted,
     at_takeoff_height,
     check_command,
     ready_check,
@@ -61,7 +61,6 @@ m2 = mavlink2
 BODY_VELOCITY_YAW_RATE_MASK = 0x5C7  # ignore position (0-2), acceleration (6-8), yaw (10)
 PROOF_OF_LIFE_S = 0.3  # stream this long before asking for offboard
 PROOF_OF_LIFE_RATE_HZ = 20.0
-ARM_RETRY_S = 0.5  # between ARMs while the pre-arm checks still fail
 DEFAULT_ARDUPILOT_TAKEOFF_ALT_M = 2.5  # ArduCopter has no parameter for a GUIDED takeoff height
 
 
@@ -319,7 +318,15 @@ class MavlinkAutopilot(MavlinkReceiver, MavlinkCommands):
             await self._set_mode(dialect.arm_mode, deadline)
         elif self._mode in dialect.not_armable:
             await self._set_mode(dialect.hold_mode, deadline)
-        await self._arm_until_accepted(dialect, deadline, timeout_s)
+        await arm_until_accepted(
+            lambda: self._command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0),
+            not_yet=frozenset(result_name(r) for r in dialect.arm_not_yet),
+            left_s=deadline.left,
+            reason=lambda: self._last_text,
+            sleep=self.clock.sleep,
+            timeout_s=timeout_s,
+            logger=log,
+        )
         await wait_for_state(
             self.telemetry,
             lambda t: t.armed,
@@ -327,30 +334,6 @@ class MavlinkAutopilot(MavlinkReceiver, MavlinkCommands):
             timeout_s=deadline.left(),
             clock=self.clock,
         )
-
-    async def _arm_until_accepted(
-        self, dialect: Dialect, deadline: Deadline, timeout_s: float
-    ) -> None:
-        said = False
-        while True:
-            try:
-                await self._command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
-                return
-            except CommandDenied as e:
-                not_yet = e.result in {result_name(r) for r in dialect.arm_not_yet}
-                if not not_yet or deadline.left() <= ARM_RETRY_S:
-                    raise CommandDenied(e.command, e.result, self._last_text) from None
-                # The autopilot's STATUSTEXT may follow its COMMAND_ACK: say why after the
-                # pause, with the text in.
-                await self.clock.sleep(ARM_RETRY_S)
-                if not said:
-                    log.info(
-                        "arm: %s (%s); asking again until %g s have passed",
-                        e.result,
-                        self._last_text or "no reason given",
-                        timeout_s,
-                    )
-                    said = True
 
     async def disarm(self, timeout_s: float = 5.0) -> None:
         self._require("disarm")

@@ -49,6 +49,7 @@ from i2s_flight.autopilot.base import (
     NotReady,
     StateTimeout,
     Telemetry,
+    arm_until_accepted,
     at_takeoff_height,
     check_command,
     ready_check,
@@ -63,7 +64,6 @@ log = logging.getLogger(__name__)
 NOT_ARMABLE_MODES = frozenset({"LAND", "RTL"})  # PX4 refuses to arm there
 # MAVSDK's names for PX4's "not yet" (TEMPORARILY_REJECTED comes back as COMMAND_DENIED).
 ARM_NOT_YET = frozenset({"COMMAND_DENIED", "TEMPORARILY_REJECTED", "BUSY"})
-ARM_RETRY_S = 0.5
 native_log = logging.getLogger(f"{__name__}.lib")  # libcmavsdk's own messages
 
 T = TypeVar("T")
@@ -378,23 +378,16 @@ class MavsdkAutopilot:
         end = time.monotonic() + timeout_s
         if self._mode in NOT_ARMABLE_MODES:
             await self.hold(timeout_s=max(0.05, end - time.monotonic()))
-        said = False
-        while True:  # PX4 refuses while its pre-arm checks fail after a cold boot (~4.3 s)
-            try:
-                await self._call("arm", action.arm(), max(0.05, end - time.monotonic()))
-                break
-            except CommandDenied as e:
-                if e.result not in ARM_NOT_YET or end - time.monotonic() <= ARM_RETRY_S:
-                    raise CommandDenied(e.command, e.result, self._last_text) from None
-                await asyncio.sleep(ARM_RETRY_S)  # its STATUSTEXT may follow the answer
-                if not said:
-                    log.info(
-                        "arm: %s (%s); asking again until %g s have passed",
-                        e.result,
-                        self._last_text or "no reason given",
-                        timeout_s,
-                    )
-                    said = True
+        # PX4 refuses while its pre-arm checks fail after a cold boot (~4.3 s).
+        await arm_until_accepted(
+            lambda: self._call("arm", action.arm(), max(0.05, end - time.monotonic())),
+            not_yet=ARM_NOT_YET,
+            left_s=lambda: end - time.monotonic(),
+            reason=lambda: self._last_text,
+            sleep=asyncio.sleep,
+            timeout_s=timeout_s,
+            logger=log,
+        )
         await wait_for_state(
             self.telemetry,
             lambda t: t.armed,
