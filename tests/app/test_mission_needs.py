@@ -130,7 +130,7 @@ def test_a_cold_ardupilot_is_waited_for_with_progress_past_the_connect_timeout(
         autopilot="ardupilot",
         instance=166,
         speed=2.5,
-        prearm_s=24.0,
+        prearm_s=32.0,
         camera=None,
         zenoh_endpoint=None,
     )
