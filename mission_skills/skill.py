@@ -186,7 +186,7 @@ class SkillLog(Protocol):
 
 class SkillImages(Protocol):
     """Where skills save images (subgoals, reached views): the app's run folder
-    (:class:`i2s_flight.app.flightlog.RunFolder`) is one."""
+    (:class:`i2s_flight.app.run_folder.RunFolder`) is one."""
 
     def save_image(self, subfolder: str, name: str, image: np.ndarray, *, rgb: bool = True) -> Path:
         """Write ``images/<subfolder>/<name>.png``; returns its path relative to the run.

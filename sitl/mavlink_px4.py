@@ -48,6 +48,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from pymavlink.dialects.v20 import common as _common
+
 from i2s_flight.autopilot.signing import RefusalLog, SigningKey
 from sitl.commander import Commander
 from sitl.dialects import dialect_for
@@ -147,6 +149,12 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 MAX_DATAGRAMS_PER_SERVICE = 256
+# What ArduCopter's streams leave out until its EKF has aligned (ids are the same in both
+# dialects).
+_POSITIONS = frozenset(
+    {_common.MAVLINK_MSG_ID_LOCAL_POSITION_NED, _common.MAVLINK_MSG_ID_GLOBAL_POSITION_INT}
+)
+_NOTHING: frozenset[int] = frozenset()
 HEARTBEAT_PERIOD_S = 1.0
 
 
@@ -389,6 +397,7 @@ class MavlinkEndpoint(TelemetryMixin, CommandsMixin, ServicesMixin, SetpointsMix
 
     def _stream(self, link: Link) -> None:
         t = self._t_s
+        withheld = self._withheld()
         for msg_id, interval in link.intervals_s.items():
             if not math.isfinite(interval):
                 continue
@@ -396,7 +405,7 @@ class MavlinkEndpoint(TelemetryMixin, CommandsMixin, ServicesMixin, SetpointsMix
             if t + 1e-9 < due:
                 continue
             link.next_t_s[msg_id] = t + interval if t - due > interval else due + interval
-            if msg_id in self._withheld():
+            if msg_id in withheld:
                 continue
             self._send(link, self._builders[msg_id]())
 
@@ -405,11 +414,8 @@ class MavlinkEndpoint(TelemetryMixin, CommandsMixin, ServicesMixin, SetpointsMix
         boot on the real one; sitl/realism.py): the streams leave them out until then.
         (Deterministic lockstep's per-frame sync still sends them: it is the clock.)"""
         if self.dialect.name != "ardupilot" or self.commander.prearm_passed(self._t_s):
-            return frozenset()
-        m = self._m
-        return frozenset(
-            {m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT}
-        )
+            return _NOTHING
+        return _POSITIONS
 
     def _flush_status_texts(self) -> None:
         q = self.commander.status_texts

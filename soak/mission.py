@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from i2s_flight.app.flier import foresight_timeout_s
-from i2s_flight.app.flightlog import RunFolder
 from i2s_flight.app.fly import LOCKSTEP_CAMERA_STALE_S
+from i2s_flight.app.run_folder import RunFolder
 from i2s_flight.app.runner import run_mission
 from i2s_flight.app.runtime import FlightFault, FlightRuntime, LinkLost, RuntimeConfig
 from i2s_flight.app.wiring import FlightEnv, build_camera, build_foresight, mount_of

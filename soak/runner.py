@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from i2s_flight.app.flightlog import RunFolder
+from i2s_flight.app.run_folder import RunFolder
 from i2s_flight.autopilot import AutopilotError, open_autopilot
 from soak.inject import FaultTargets, Injector
 from soak.jsonl import JsonlWriter

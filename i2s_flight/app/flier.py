@@ -5,6 +5,7 @@ arm's; both import this, neither the other's internals).
 
 from __future__ import annotations
 
+import asyncio
 import math
 import time
 from dataclasses import dataclass
@@ -135,15 +136,24 @@ def needs_privileged(mission: AnyMission, opts: FlyOptions) -> bool:
     (true poses, renders, the world): only for the privileged foresights, the oracle and
     ``final-image`` without an image. A learned foresight flies on what a real vehicle or
     arm gives."""
-    fs = mission.foresight
-    name = opts.foresight or (fs.backend if fs else None)
-    options = dict(fs.options) if fs and not opts.foresight else {}
+    name, options, _ = _foresight_choice(mission, opts)
     return name == "oracle" or (name == "final-image" and "image" not in options)
+
+
+def _foresight_choice(
+    mission: AnyMission, opts: FlyOptions
+) -> tuple[str | None, dict[str, Any], str]:
+    """The foresight the flight uses (``--foresight`` over the mission's), its options and
+    where it was chosen, for the checks that need it before anything connects."""
+    fs = mission.foresight
+    if opts.foresight:
+        return opts.foresight, {}, "--foresight"
+    return (fs.backend, dict(fs.options), "foresight.backend") if fs else (None, {}, "")
 
 
 def uses_camera(mission: AnyMission) -> bool:
     """Whether any step's skill reads the camera; missions without one open no camera."""
-    from i2s_flight.app import runner  # noqa: F401  (registers the skills)
+    from mission_skills import catalog  # noqa: F401  (registers every skill)
     from mission_skills.skill import skill_uses_camera
 
     return any(skill_uses_camera(step.skill) for step in mission.steps)
@@ -158,8 +168,6 @@ async def first_frame(camera: Any, what: str, timeout_s: float = FIRST_FRAME_TIM
 
     Without it a camera mission armed and took off, then failed in the air on a stale
     camera (issue 16 #10). Polls without taking the frame: the skills' frame order stays."""
-    import asyncio
-
     deadline = time.monotonic() + timeout_s
     while camera.latest_nowait() is None:
         if time.monotonic() >= deadline:
@@ -176,9 +184,7 @@ def check_privileged_needs_sim(mission: AnyMission, opts: FlyOptions, simulated:
     sent (issue 16 #11: it was refused after connecting, exit 1)."""
     if simulated or not needs_privileged(mission, opts):
         return
-    fs = mission.foresight
-    name = opts.foresight or (fs.backend if fs else "")
-    where = "--foresight" if opts.foresight else "foresight.backend"
+    name, _, where = _foresight_choice(mission, opts)
     raise ValueError(
         f"{where}: {name!r} is privileged (it reads the simulator's world) and this mission "
         f"connects to a real vehicle; use a learned foresight (warp, ip2p) or remote"

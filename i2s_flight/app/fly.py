@@ -105,8 +105,8 @@ def _fly_drone(mission: Mission, opts: FlyOptions, console: Console) -> int:
     except (KeyError, ValueError) as e:
         return invalid(console, e)
 
-    from i2s_flight.app.flightlog import RunFolder
     from i2s_flight.app.recorder import close_recording, open_recording
+    from i2s_flight.app.run_folder import RunFolder
     from i2s_flight.app.run_plots import plot_run
 
     run = RunFolder(opts.out, mission.name)

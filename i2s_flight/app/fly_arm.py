@@ -65,8 +65,8 @@ def fly_arm(mission: ArmMission, opts: FlyOptions, console: Console) -> int:
     except (KeyError, ValueError) as e:
         return invalid(console, e)
 
-    from i2s_flight.app.flightlog import RunFolder
     from i2s_flight.app.recorder import close_recording, open_recording
+    from i2s_flight.app.run_folder import RunFolder
     from i2s_flight.app.run_plots import plot_run
 
     run = RunFolder(opts.out, mission.name)

@@ -9,7 +9,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from i2s_flight.app.flightlog import RunFolder, read_log
+from i2s_flight.app.flightlog import read_log
+from i2s_flight.app.run_folder import RunFolder
 
 
 def _as_float(x: Any) -> float:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import threading
 import time
 from typing import Any
@@ -32,14 +31,9 @@ from i2s_flight.autopilot.mavlink_tcp import TcpClosed
 from i2s_flight.autopilot.origin import PositionOrigin
 from i2s_flight.autopilot.signing import RefusalLog, SignedLink, SigningKey
 from i2s_flight.autopilot.url import ConnectionUrl
-from i2s_flight.frames import euler_to_matrix, matrix_to_quat, quat_to_matrix
+from i2s_flight.frames import euler_to_matrix, matrix_to_euler, matrix_to_quat, quat_to_matrix
 
 log = logging.getLogger("i2s_flight.autopilot.mavlink")
-
-
-def yaw_from_quat(q_wxyz: np.ndarray) -> float:
-    R = quat_to_matrix(q_wxyz)
-    return math.atan2(float(R[1, 0]), float(R[0, 0]))
 
 
 class MavlinkReceiver:
@@ -120,7 +114,7 @@ class MavlinkReceiver:
             self._origin.ground(self._p_local, self._on_ground_disarmed())
         elif kind == "ATTITUDE_QUATERNION":
             self._q = np.array([msg.q1, msg.q2, msg.q3, msg.q4], dtype=float)
-            self._yaw = yaw_from_quat(self._q)
+            self._yaw = matrix_to_euler(quat_to_matrix(self._q))[2]
             self._have_quaternion = True
         elif kind == "ATTITUDE":
             if not self._have_quaternion:

@@ -37,10 +37,6 @@ class PositionOrigin:
         if on_ground and math.isfinite(z):
             self._ground_z = z
 
-    @property
-    def ground_z_m(self) -> float:
-        return self._ground_z
-
     def relative(self, p_local: np.ndarray) -> np.ndarray:
         ref = np.zeros(3) if self.home_local is None else self.home_local.copy()
         if math.isfinite(self._ground_z):

@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 import pytest
 
-from i2s_flight.app.flightlog import FLUSH_INTERVAL_S, FlightLog, RunFolder, read_log
+from i2s_flight.app.flightlog import FLUSH_INTERVAL_S, FlightLog, read_log
+from i2s_flight.app.run_folder import RunFolder
 from i2s_flight.app.run_plots import plot_run
 from i2s_flight.safety import SafetyLimits, VehicleSnapshot, govern
 from i2s_flight.types import BodyVelocityCommand, Twist

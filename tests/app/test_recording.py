@@ -15,9 +15,9 @@ from typer.testing import CliRunner
 rr = pytest.importorskip("rerun")
 
 from i2s_flight.app.cli import app  # noqa: E402
-from i2s_flight.app.flightlog import RunFolder  # noqa: E402
 from i2s_flight.app.recorder import LiveRecorder, check_view_host  # noqa: E402
 from i2s_flight.app.recording import RECORDING_NAME, TIMELINE, door_boxes, file_sink, record_run  # noqa: E402
+from i2s_flight.app.run_folder import RunFolder  # noqa: E402
 from i2s_flight.safety import GovernorResult  # noqa: E402
 from i2s_flight.types import BodyVelocityCommand, Frame, Intrinsics, Twist  # noqa: E402
 
