@@ -19,6 +19,18 @@ from mission_skills.schema_base import PosFloat, _LocatedIssues, _Step
 from mission_skills.skill import SKILLS, SkillContext, SkillResult
 
 TICK_S = 0.05  # skills refresh their command at 20 Hz (wall; every frame on a frame clock)
+#: A goto has arrived when the autopilot's own position is this close to the target (3D).
+#: A real estimate wanders (PX4's was up to 1.2 m from the truth, and its goto timed out
+#: 0.35-1.0 m short); on the strict shim (sitl/estimator.py) the reported position moves by
+#: itself at ~0.1 m/s, which leaves a P loop 0.15-0.25 m short (0.21 m in test_arrival):
+#: 0.15 m timed out on a vehicle holding within its estimator's noise.
+GOTO_ACCEPTANCE_M = 0.3
+#: Near the target the goto adds an integral of the error (1/s), up to GOTO_I_MAX_M_S: the
+#: estimate's wander is a slowly varying push that a P loop whose gain shrinks near the
+#: target cannot beat.
+GOTO_I_GAIN = 0.3
+GOTO_I_MAX_M_S = 0.3
+GOTO_I_RADIUS_M = 0.4
 ALT_HOLD_GAIN = 1.0  # vz = gain * altitude error: pure velocity control drifts in altitude
 
 
@@ -26,7 +38,11 @@ ALT_HOLD_GAIN = 1.0  # vz = gain * altitude error: pure velocity control drifts 
 
 
 class Takeoff(_Step):
-    """Arm, climb to ``alt_m`` above home (None: the autopilot's takeoff altitude)."""
+    """Arm, climb to ``alt_m`` above home (None: the autopilot's takeoff altitude).
+
+    Done when the autopilot says its climb is over (EXTENDED_SYS_STATE no longer TAKEOFF,
+    where it sends one), the climb has stopped (|v_down| <= 0.3 m/s) and the height is
+    within 0.5 m of the target (``i2s_flight.autopilot.base.at_takeoff_height``)."""
 
     skill: Literal["takeoff"]
     alt_m: PosFloat | None = None
@@ -34,7 +50,8 @@ class Takeoff(_Step):
 
 
 class Hold(_Step):
-    """Hover in place for ``duration_s``."""
+    """Hover in place for ``duration_s`` (zero velocity: a real vehicle drifts with its
+    estimate, 0.3-1.4 m in 3 s on PX4 SIH; the strict shim's drift is near the low end)."""
 
     skill: Literal["hold"]
     duration_s: PosFloat
@@ -42,7 +59,9 @@ class Hold(_Step):
 
 class Goto(_Step):
     """Fly a relative offset: ``north_m/east_m/down_m`` (NED) or ``forward_m/right_m/down_m``
-    (body, yaw-aligned at the start of the step)."""
+    (body, yaw-aligned at the start of the step). Arrived when the autopilot's reported
+    position is within ``acceptance_m`` (3D, default :data:`GOTO_ACCEPTANCE_M` = 0.3 m)
+    of the target."""
 
     skill: Literal["goto"]
     north_m: float | None = None
@@ -51,7 +70,7 @@ class Goto(_Step):
     right_m: float | None = None
     down_m: float | None = None
     speed_m_s: PosFloat = 0.5
-    acceptance_m: PosFloat = 0.15
+    acceptance_m: PosFloat = GOTO_ACCEPTANCE_M
     timeout_s: PosFloat | None = None
     """None: twice the straight-line time plus 10 s."""
 
@@ -110,7 +129,9 @@ class Yaw(_Step):
 
 
 class Forward(_Step):
-    """The hard-coded crossing: fly ``distance_m`` straight ahead at ``speed_m_s``."""
+    """The hard-coded crossing: fly ``distance_m`` straight ahead at ``speed_m_s``; done
+    when the autopilot's reported position has moved that far along the start heading
+    (within the last 0.4 m an integral push beats the estimator's pull, as in goto)."""
 
     skill: Literal["forward"]
     distance_m: PosFloat
@@ -126,7 +147,9 @@ class Forward(_Step):
 
 
 class Land(_Step):
-    """Land where the vehicle is and wait until it reports landed."""
+    """Land where the vehicle is and wait until the autopilot reports landed
+    (EXTENDED_SYS_STATE ON_GROUND, or unknown where it sends none) and disarmed: its own
+    land detector, never a height (a real estimate reads 0.1-2 m off on the ground)."""
 
     skill: Literal["land"]
     timeout_s: PosFloat = 60.0
@@ -155,10 +178,12 @@ async def _fly_to(
     timeout_s: float,
     yaw_hold: float,
 ) -> SkillResult:
-    """P-controller on position, capped at ``speed_m_s``, heading held."""
+    """PI-controller on position (the I within GOTO_I_RADIUS_M), capped at ``speed_m_s``,
+    heading held."""
     rt = ctx.rt
     await _ensure_offboard(ctx)
-    start = rt.now()
+    start = last = rt.now()
+    push_ned = np.zeros(3)  # the integral term, m/s
     while True:
         rt.check()
         t = ctx.autopilot.telemetry()
@@ -170,8 +195,16 @@ async def _fly_to(
         if rt.now() - start > timeout_s:
             rt.hold("skill_hold")
             return SkillResult(False, f"timeout after {timeout_s:.1f} s, {dist:.2f} m left")
+        now = rt.now()
+        if dist < GOTO_I_RADIUS_M:
+            push_ned = push_ned + GOTO_I_GAIN * err_ned * (now - last)
+            n = float(np.linalg.norm(push_ned))
+            if n > GOTO_I_MAX_M_S:
+                push_ned = push_ned * (GOTO_I_MAX_M_S / n)
+        last = now
         v_ned = err_ned * min(1.0, speed_m_s / max(dist, 1e-6))
         v_ned = v_ned * min(1.0, dist / 0.5 + 0.2)  # slow down over the last half metre
+        v_ned = v_ned + push_ned
         v_body = yaw_matrix(t.yaw_rad).T @ v_ned
         yaw_rate = -1.0 * wrap_angle(t.yaw_rad - yaw_hold)
         rt.command(BodyVelocityCommand(v_body, yaw_rate, rt.now(), "goto"))
@@ -280,7 +313,9 @@ class ForwardSkill:
         t0 = ctx.autopilot.telemetry()
         p0, yaw0, z0 = t0.p_ned_m.copy(), t0.yaw_rad, float(t0.p_ned_m[2])
         heading = yaw_matrix(yaw0)[:, 0]
-        start, timeout = rt.now(), self.step.effective_timeout_s
+        start = last = rt.now()
+        timeout = self.step.effective_timeout_s
+        push_m_s = 0.0  # along the heading: the estimator's pull beat the 0.15 m/s floor
         while True:
             rt.check()
             t = ctx.autopilot.telemetry()
@@ -294,7 +329,11 @@ class ForwardSkill:
                     False, f"timeout after {travelled:.2f} m of {self.step.distance_m} m"
                 )
             remaining = self.step.distance_m - travelled
-            speed = min(self.step.speed_m_s, max(0.15, remaining))
+            now = rt.now()
+            if remaining < GOTO_I_RADIUS_M:  # the goto's integral, along the track
+                push_m_s = min(push_m_s + GOTO_I_GAIN * remaining * (now - last), GOTO_I_MAX_M_S)
+            last = now
+            speed = min(self.step.speed_m_s, max(0.15, remaining)) + push_m_s
             v_ned = heading * speed
             v_ned[2] = ALT_HOLD_GAIN * (z0 - float(t.p_ned_m[2]))
             v_body = yaw_matrix(t.yaw_rad).T @ v_ned

@@ -18,15 +18,23 @@ Behaviour (PX4 names; ArduPilot in brackets):
   RTL climbs to ``RTL_RETURN_ALT`` (or keeps a higher altitude), flies home at
   ``MPC_XY_CRUISE`` and lands.
 - OFFBOARD [GUIDED] tracks the latest setpoint. PX4 needs a live stream to enter
-  (setpoints younger than ``COM_OF_LOSS_T``) and, when it is older than that, applies
-  ``COM_OBL_RC_ACT`` (0/1/2 -> Hold: there is no RC; the failsafe mode sticks until a
-  new mode command). [ArduPilot needs no stream; velocity, acceleration and rate
-  targets older than ``GUID_TIMEOUT`` stop the vehicle, which then holds position.]
+  (setpoints younger than ``COM_OF_LOSS_T``); asked without one it answers ACCEPTED,
+  stays in its mode and says "Switching to Offboard is currently not available" (the
+  real v1.18, on the ground and in the air). When the stream is older than that it says
+  "Failsafe activated" and applies ``COM_OBL_RC_ACT``: 0/1/2 (Position, Altitude,
+  Stabilized) need RC, which the shim never has, so PX4's mode fallback ends in Return
+  (``Failsafe::checkModeFallback``; the real one went to AUTO.RTL 1.04 s after the last
+  setpoint); the failsafe mode sticks until a new mode command. [ArduPilot needs no
+  stream; velocity, acceleration and rate targets older than ``GUID_TIMEOUT`` stop the
+  vehicle, which then holds position.]
 - Manual modes (POSCTL, ALTCTL, ...) need stick input, which the shim does not have:
   PX4 rejects them; ArduPilot accepts them on the ground only.
 - Auto-disarm while landed: ``COM_DISARM_PRFLT`` after arming without a takeoff,
   ``COM_DISARM_LAND`` after a landing [``DISARM_DELAY``; LAND and RTL disarm at touchdown].
-  PX4 goes back to HOLD when disarmed in LAND or RTL (those modes refuse arming).
+  PX4, once disarmed, goes back to the last mode the user chose that allows arming
+  (PX4's ``UserModeIntention``: a mode command, Hold, a reposition or the Hold after a
+  take-off; never LAND, RTL, TAKEOFF or a failsafe's mode), so after a LAND ordered from
+  OFFBOARD it shows OFFBOARD again, disarmed.
 
 All times are sim seconds.
 
@@ -44,6 +52,7 @@ from typing import Literal
 
 import numpy as np
 
+from sitl.commander_failsafe import FailsafeMixin
 from sitl.commander_motion import (
     ARMED_IDLE_THRUST_01,
     ATTITUDE_GAINS,
@@ -69,13 +78,7 @@ from sitl.commander_profiles import (
     Severity,
 )
 from sitl.commander_targets import TargetsMixin
-from sitl.params import (
-    OBL_ACT_DISARM,
-    OBL_ACT_LAND,
-    OBL_ACT_RETURN,
-    OBL_ACT_TERMINATE,
-    ParamStore,
-)
+from sitl.params import ParamStore
 from sitl.realism import PREARM_TEXTS, Realism
 from sitl.vehicle import ControlTarget, VehicleState
 
@@ -101,7 +104,7 @@ __all__ = [
 ]
 
 
-class Commander(TargetsMixin):
+class Commander(TargetsMixin, FailsafeMixin):
     """Flight-mode logic of one vehicle. Call :meth:`update` once per physics tick."""
 
     def __init__(
@@ -132,6 +135,7 @@ class Commander(TargetsMixin):
         self.crashed = False
         self.failsafe: str | None = None
         self.mode = self.profile.boot_mode
+        self.user_mode = self.profile.boot_mode  # where PX4 returns when disarmed
         self.landed = True
         self.taken_off = False
         self.t_armed_s = -math.inf
@@ -146,6 +150,7 @@ class Commander(TargetsMixin):
         self._rtl: Rtl | None = None
         self._land_xy: np.ndarray | None = None
         self._sp: Offboard | None = None
+        self.last_target = ControlTarget.idle()
         self._mode_t_s = t_s
         self._guided_expired = False
         self.mode_log.append(ModeChange(t_s, self.mode, "boot"))
@@ -276,6 +281,7 @@ class Commander(TargetsMixin):
         self._observe(state)
         if self.mode is not NavMode.HOLD:
             self._enter(t_s, NavMode.HOLD, "hold command")
+        self._chose(NavMode.HOLD)
         return CommandResult.ACCEPTED
 
     def goto(
@@ -310,6 +316,7 @@ class Commander(TargetsMixin):
         st = self._observe(state)
         prof = self.profile
         if mode is self.mode:
+            self._chose(mode)
             return CommandResult.ACCEPTED
         if mode in MANUAL_MODES:
             if not (prof.manual_modes_on_ground and self.landed):
@@ -322,11 +329,10 @@ class Commander(TargetsMixin):
             return CommandResult.ACCEPTED
         if mode is NavMode.OFFBOARD:
             if prof.offboard_needs_stream and not self.offboard_stream_live(t_s):
-                self._say(
-                    Severity.WARNING,
-                    "Switching to OFFBOARD is currently not possible: no offboard signal",
-                )
-                return prof.reject
+                # The real PX4 acknowledges and stays where it is: only its HEARTBEAT
+                # tells the client that nothing changed.
+                self._say(Severity.CRITICAL, "Switching to Offboard is currently not available")
+                return prof.offboard_unavailable
             self._enter(t_s, NavMode.OFFBOARD, "mode command")
             return CommandResult.ACCEPTED
         if mode is NavMode.TAKEOFF:
@@ -335,6 +341,9 @@ class Commander(TargetsMixin):
             return self.land(t_s, st)
         if mode is NavMode.RTL:
             return self.rtl(t_s, st)
+        if mode is NavMode.BRAKE:  # stops where it is and holds (flown as HOLD's brake)
+            self._enter(t_s, NavMode.BRAKE, "mode command")
+            return CommandResult.ACCEPTED
         return self.hold(t_s, st)
 
     def offboard_setpoint(self, t_s: float, target: ControlTarget) -> None:
@@ -384,9 +393,10 @@ class Commander(TargetsMixin):
             self._auto_disarm(t_s)
         if self.armed and self.mode is NavMode.OFFBOARD:
             self._offboard_loss(t_s, state)
-        if not self.armed or self.crashed:
-            return ControlTarget.idle()
-        return self._target(t_s, state)
+        # Kept for POSITION_TARGET_LOCAL_NED (what the position controller is asked for).
+        idle = not self.armed or self.crashed
+        self.last_target = ControlTarget.idle() if idle else self._target(t_s, state)
+        return self.last_target
 
     def _target(self, t_s: float, st: VehicleState) -> ControlTarget:
         mode = self.mode
@@ -425,7 +435,15 @@ class Commander(TargetsMixin):
                 self._capture_hold(st)
         if not reason.startswith("failsafe"):
             self.failsafe = None
+            if reason != "disarmed":
+                self._chose(mode)
         self.mode_log.append(ModeChange(t_s, mode, reason))
+
+    def _chose(self, mode: NavMode) -> None:
+        """A mode the user (or the take-off's end) chose: where PX4 returns once disarmed,
+        unless arming is impossible there (LAND, RTL) or it is the take-off itself."""
+        if mode not in self.profile.no_arm_modes and mode is not NavMode.TAKEOFF:
+            self.user_mode = mode
 
     def _update_landed(self, t_s: float, st: VehicleState) -> None:
         if st.on_ground:
@@ -461,25 +479,12 @@ class Commander(TargetsMixin):
                 + (" after landing" if self.taken_off else " (no takeoff)"),
             )
 
-    def _offboard_loss(self, t_s: float, st: VehicleState) -> None:
-        loss_s = self.params.setting("offboard_loss_s")
-        if not self.profile.offboard_needs_stream or self.offboard_stream_live(t_s):
-            return
-        action = int(self.params.setting("offboard_loss_action"))
-        self.failsafe = "offboard_loss"
-        if action in (OBL_ACT_TERMINATE, OBL_ACT_DISARM):
-            name = "Terminate" if action == OBL_ACT_TERMINATE else "Disarm"
-            self._say(Severity.CRITICAL, f"Failsafe: no offboard signal for {loss_s:g} s - {name}")
-            self._enter(t_s, NavMode.HOLD, "failsafe: offboard loss")
-            self._disarm(t_s, f"Disarmed by failsafe ({name})")
-            return
-        mode = {OBL_ACT_RETURN: NavMode.RTL, OBL_ACT_LAND: NavMode.LAND}.get(action, NavMode.HOLD)
-        self._say(Severity.CRITICAL, f"Failsafe: no offboard signal for {loss_s:g} s - {mode.name}")
-        self._enter(t_s, mode, "failsafe: offboard loss")
-
     def _disarm(self, t_s: float, reason: str) -> None:
         self.armed = False
         self._leg = None
         self._say(Severity.INFO, reason)
-        if self.mode in self.profile.hold_after_disarm_in:
+        if self.profile.user_mode_after_disarm:
+            if self.mode is not self.user_mode:
+                self._enter(t_s, self.user_mode, "disarmed")
+        elif self.mode in self.profile.hold_after_disarm_in:
             self._enter(t_s, NavMode.HOLD, "disarmed")

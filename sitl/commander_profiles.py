@@ -27,6 +27,7 @@ class NavMode(Enum):
     LAND = "land"
     RTL = "rtl"
     OFFBOARD = "offboard"
+    BRAKE = "brake"  # ArduCopter only: stop and hold position (mode 17)
     # Aliases: ArduPilot's names for the same behaviour.
     LOITER = "hold"
     GUIDED = "offboard"
@@ -88,6 +89,12 @@ class FlightProfile:
     manual_modes_on_ground: bool
     no_arm_modes: frozenset[NavMode]
     hold_after_disarm_in: frozenset[NavMode]
+    # PX4: disarming returns to the last mode the user chose that allows arming
+    # (UserModeIntention: LAND, RTL and TAKEOFF are never stored), not to Hold.
+    user_mode_after_disarm: bool
+    # PX4 v1.18 answers OFFBOARD without a live setpoint stream with ACCEPTED, stays in its
+    # mode and says "Switching to Offboard is currently not available".
+    offboard_unavailable: CommandResult
     disarm_at_touchdown_in: frozenset[NavMode]
     reject: CommandResult  # a refused mode change or takeoff
     deny: CommandResult  # a refused arm or disarm
@@ -109,7 +116,9 @@ PROFILES: Mapping[str, FlightProfile] = {
         yaw_when_unset="hold",
         manual_modes_on_ground=False,
         no_arm_modes=frozenset({NavMode.LAND, NavMode.RTL}),
-        hold_after_disarm_in=frozenset({NavMode.LAND, NavMode.RTL}),
+        hold_after_disarm_in=frozenset(),
+        user_mode_after_disarm=True,
+        offboard_unavailable=CommandResult.ACCEPTED,
         disarm_at_touchdown_in=frozenset(),
         reject=CommandResult.TEMPORARILY_REJECTED,
         deny=CommandResult.DENIED,
@@ -128,8 +137,10 @@ PROFILES: Mapping[str, FlightProfile] = {
         offboard_can_take_off=False,
         yaw_when_unset="face_velocity",
         manual_modes_on_ground=True,
-        no_arm_modes=frozenset({NavMode.LAND, NavMode.RTL}),
+        no_arm_modes=frozenset({NavMode.LAND, NavMode.RTL, NavMode.BRAKE}),
         hold_after_disarm_in=frozenset(),
+        user_mode_after_disarm=False,
+        offboard_unavailable=CommandResult.FAILED,  # unused: GUIDED needs no stream
         disarm_at_touchdown_in=frozenset({NavMode.LAND, NavMode.RTL}),
         reject=CommandResult.FAILED,
         deny=CommandResult.FAILED,

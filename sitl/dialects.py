@@ -46,19 +46,29 @@ class Px4Modes:
     }
     _BY_MAIN_SUB = {v: k for k, v in MAIN_SUB.items()}
     MAIN_AUTO = 4
+    # HEARTBEAT.base_mode as PX4 builds it (mavlink streams/HEARTBEAT.hpp) from the control
+    # mode flags of each nav state (commander ModeUtil/control_mode.cpp): manual input ->
+    # MANUAL_INPUT, attitude control -> STABILIZE, auto -> AUTO | GUIDED | STABILIZE.
+    # OFFBOARD controls attitude (STABILIZE) unless its setpoints are body rates; armed
+    # with velocity setpoints that is 0x91, as the real v1.18 reported.
     BASE_FLAGS: Mapping[NavMode, int] = {
         NavMode.MANUAL: MANUAL_INPUT_ENABLED | STABILIZE_ENABLED,
         NavMode.STABILIZED: MANUAL_INPUT_ENABLED | STABILIZE_ENABLED,
         NavMode.ALTCTL: MANUAL_INPUT_ENABLED | STABILIZE_ENABLED,
-        NavMode.POSCTL: MANUAL_INPUT_ENABLED | STABILIZE_ENABLED | GUIDED_ENABLED,
+        NavMode.POSCTL: MANUAL_INPUT_ENABLED | STABILIZE_ENABLED,
         NavMode.ACRO: MANUAL_INPUT_ENABLED,
+        NavMode.OFFBOARD: STABILIZE_ENABLED,
     }
 
     def encode(self, mode: NavMode) -> int:
         main, sub = self.MAIN_SUB[mode]
         return (main << 16) | (sub << 24)
 
-    def base_flags(self, mode: NavMode) -> int:
+    def base_flags(self, mode: NavMode, body_rates: bool = False) -> int:
+        """Without CUSTOM_MODE_ENABLED and SAFETY_ARMED (the caller adds them);
+        ``body_rates``: OFFBOARD flown on body-rate setpoints (no attitude control)."""
+        if mode is NavMode.OFFBOARD and body_rates:
+            return 0
         return self.BASE_FLAGS.get(mode, AUTO_ENABLED | GUIDED_ENABLED | STABILIZE_ENABLED)
 
     def decode(self, main: int, sub: int) -> NavMode | None:
@@ -87,21 +97,37 @@ class ArduCopterModes:
         NavMode.RTL: 6,
         NavMode.LAND: 9,
         NavMode.POSCTL: 16,  # POSHOLD
+        NavMode.BRAKE: 17,
     }
     _BY_NUMBER = {v: k for k, v in NUMBERS.items()}
     ENCODE_ONLY: Mapping[NavMode, int] = {
         NavMode.TAKEOFF: 4,
         NavMode.MANUAL: 0,
     }  # a GUIDED takeoff shows GUIDED
+    # The modes that run the horizontal position controller (GCS_MAVLINK_Copter::base_mode:
+    # GUIDED_ENABLED while ``pos_control->is_active_NE()``); a real ArduCopter reported 89
+    # (GUIDED_ENABLED set) in LAND disarmed, so it is the mode's, armed or not.
     POSITION_CONTROLLED = frozenset(
-        {NavMode.OFFBOARD, NavMode.HOLD, NavMode.RTL, NavMode.LAND, NavMode.TAKEOFF}
+        {
+            NavMode.OFFBOARD,
+            NavMode.HOLD,
+            NavMode.RTL,
+            NavMode.LAND,
+            NavMode.TAKEOFF,
+            NavMode.BRAKE,
+            NavMode.POSCTL,
+        }
     )
 
     def encode(self, mode: NavMode) -> int:
         return self.NUMBERS.get(mode, self.ENCODE_ONLY.get(mode, 0))
 
     def base_flags(self, mode: NavMode) -> int:
-        return MANUAL_INPUT_ENABLED | (GUIDED_ENABLED if mode in self.POSITION_CONTROLLED else 0)
+        """ArduCopter: STABILIZE_ENABLED and MANUAL_INPUT_ENABLED in every mode, plus
+        GUIDED_ENABLED under position control (81 STABILIZE disarmed, 209 armed, 217
+        GUIDED armed, 89 LAND disarmed, with CUSTOM_MODE_ENABLED and SAFETY_ARMED)."""
+        guided = GUIDED_ENABLED if mode in self.POSITION_CONTROLLED else 0
+        return STABILIZE_ENABLED | MANUAL_INPUT_ENABLED | guided
 
     def decode(self, main: int, sub: int) -> NavMode | None:
         return self._BY_NUMBER.get(main)
@@ -203,7 +229,10 @@ ARDUPILOT = Dialect(
     velocity_all_or_nothing=False,
     takeoff_alt_amsl=False,
     force_magic=(2989, 21196),
-    ack_set_mode_message=True,
+    # ArduPilot stopped acknowledging the SET_MODE message in 2020 (ardupilot#14452: a
+    # COMMAND_ACK for id 11, which is no command): clients read the mode from HEARTBEAT.
+    # COMMAND_LONG DO_SET_MODE is acknowledged, as every command.
+    ack_set_mode_message=False,
     capabilities=_CAPS_COMMON | common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
     flight_sw_version=_version(4, 5, 0),
 )

@@ -180,9 +180,12 @@ class CommandsMixin(EndpointCore):
     def _cmd_request_message(self, cmd: Command) -> CommandResult:
         p1 = cmd.params[0]
         builder = self._builders.get(int(p1)) if math.isfinite(p1) else None
-        if builder is None:
+        msg = builder() if builder is not None else None
+        if msg is None:
             return CommandResult.DENIED
-        cmd.replies.append(builder())
+        if int(p1) == self._m.MAVLINK_MSG_ID_HOME_POSITION and not self.home_set():
+            return CommandResult.ACCEPTED  # ArduCopter: accepted, and nothing until home is set
+        cmd.replies.append(msg)
         return CommandResult.ACCEPTED
 
     def _cmd_request_capabilities(self, cmd: Command) -> CommandResult:
@@ -213,6 +216,7 @@ class CommandsMixin(EndpointCore):
             return CommandResult.DENIED
         msg_id = int(p1)
         interval = cmd.link.intervals_s.get(msg_id, math.inf)
-        interval_us = -1 if not math.isfinite(interval) else int(interval * 1e6)
+        # round, not truncate: 100000 us stored as 0.1 s must read back as 100000 (PX4 does)
+        interval_us = -1 if not math.isfinite(interval) else round(interval * 1e6)
         cmd.replies.append(self.mav.message_interval_encode(msg_id, interval_us))
         return CommandResult.ACCEPTED

@@ -63,6 +63,8 @@ class EndpointCore:
 
         def _autopilot_version(self) -> Any: ...
 
+        def home_set(self) -> bool: ...
+
     # --- addressing and sending -----------------------------------------------------------------
     def _for_us(self, msg: Any, component: bool = True) -> bool:
         ts = getattr(msg, "target_system", 0)

@@ -35,7 +35,7 @@ heartbeat, streams, lockstep sync); ``mavlink_ports.py`` ports, geodesy, stream 
 and sending (and why mixins); ``mavlink_telemetry.py`` the message builders;
 ``mavlink_commands.py`` COMMAND_LONG/INT; ``mavlink_services.py`` parameters, PING,
 missions, data streams; ``mavlink_setpoints.py`` offboard setpoints;
-``mavlink_signing.py`` signing. Every name is still importable from here.
+``mavlink_signing.py`` signing; ``mavlink_ftp.py`` MAVLink FTP (refused: no files). Every name is still importable from here.
 """
 
 from __future__ import annotations
@@ -67,6 +67,7 @@ from sitl.mavlink_commands import (
     MSG_SET_MODE,
     CommandsMixin,
 )
+from sitl.mavlink_ftp import FtpMixin
 from sitl.mavlink_link import PEER_TIMEOUT_S, RCVBUF_BYTES, Addr, CommandHandler, Link
 from sitl.mavlink_ports import (
     API_RATES_HZ,
@@ -76,6 +77,7 @@ from sitl.mavlink_ports import (
     GeoRef,
     MavlinkPorts,
 )
+from sitl.mavlink_px4_streams import PX4_GCS_HZ, PX4_ONBOARD_HZ, Px4StreamsMixin
 from sitl.mavlink_services import ServicesMixin
 from sitl.mavlink_setpoints import (
     ACC_BITS,
@@ -154,11 +156,21 @@ MAX_DATAGRAMS_PER_SERVICE = 256
 _POSITIONS = frozenset(
     {_common.MAVLINK_MSG_ID_LOCAL_POSITION_NED, _common.MAVLINK_MSG_ID_GLOBAL_POSITION_INT}
 )
+_HOME = frozenset({_common.MAVLINK_MSG_ID_HOME_POSITION})
+_POSITIONS_AND_HOME = _POSITIONS | _HOME
 _NOTHING: frozenset[int] = frozenset()
 HEARTBEAT_PERIOD_S = 1.0
 
 
-class MavlinkEndpoint(TelemetryMixin, CommandsMixin, ServicesMixin, SetpointsMixin, SigningMixin):
+class MavlinkEndpoint(
+    TelemetryMixin,
+    Px4StreamsMixin,
+    CommandsMixin,
+    ServicesMixin,
+    SetpointsMixin,
+    SigningMixin,
+    FtpMixin,
+):
     """PX4-looking MAVLink endpoint over UDP. Not thread-safe: call from the sim loop only.
 
     This class owns the links and the tick (receive, dispatch, heartbeat, streams); the
@@ -213,18 +225,27 @@ class MavlinkEndpoint(TelemetryMixin, CommandsMixin, ServicesMixin, SetpointsMix
             raise
         self.mav = self.links[0].mav  # message constructors (``*_encode``) of the dialect
         self._m = self.dialect.mavlink
+        px4 = self.dialect.name == "px4"
+        # Strict PX4: its "onboard" and "normal" stream sets (sitl/mavlink_px4_streams.py);
+        # ideal: the shim's light set.
+        real_sets = px4 and commander.realism.px4_stream_sets
         self._defaults_hz: dict[str, Mapping[str, float]] = {
-            "api": API_RATES_HZ,
-            "gcs": GCS_RATES_HZ,
+            "api": PX4_ONBOARD_HZ if real_sets else API_RATES_HZ,
+            "gcs": PX4_GCS_HZ if real_sets else GCS_RATES_HZ,
         }
         self._builders = self._telemetry_builders()
+        if px4:
+            self._builders.update(self._px4_builders())
         self._not_streamable = {
             self._m.MAVLINK_MSG_ID_HEARTBEAT,
             self._m.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
         }
         self._name_to_id = {
             name: getattr(self._m, f"MAVLINK_MSG_ID_{name}")
-            for name in set(API_RATES_HZ) | set(GCS_RATES_HZ)
+            for name in set(API_RATES_HZ)
+            | set(GCS_RATES_HZ)
+            | set(PX4_ONBOARD_HZ)
+            | set(PX4_GCS_HZ)
         }
         self._id_to_name = {i: name for name, i in self._name_to_id.items()}
         quiet = commander.realism.streams_only_when_asked  # ArduCopter: nothing unasked
@@ -245,7 +266,10 @@ class MavlinkEndpoint(TelemetryMixin, CommandsMixin, ServicesMixin, SetpointsMix
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
             "MISSION_CLEAR_ALL": self._on_mission_clear_all,
             "MISSION_COUNT": self._on_mission_count,
+            "FILE_TRANSFER_PROTOCOL": self._on_file_transfer_protocol,
         }
+        if px4:
+            self._handlers["TIMESYNC"] = self._on_timesync
         self._commands = self._command_table()
         self._t_s = 0.0
         self._wall_s = 0.0
@@ -322,7 +346,9 @@ class MavlinkEndpoint(TelemetryMixin, CommandsMixin, ServicesMixin, SetpointsMix
         for link in self.links:
             for msg_id, interval in link.intervals_s.items():
                 if math.isfinite(interval):
-                    self._guard(self._send, link, self._builders[msg_id]())
+                    msg = self._builders[msg_id]()
+                    if msg is not None:
+                        self._guard(self._send, link, msg)
 
     def close(self) -> None:
         if self._closed:
@@ -407,15 +433,23 @@ class MavlinkEndpoint(TelemetryMixin, CommandsMixin, ServicesMixin, SetpointsMix
             link.next_t_s[msg_id] = t + interval if t - due > interval else due + interval
             if msg_id in withheld:
                 continue
-            self._send(link, self._builders[msg_id]())
+            msg = self._builders[msg_id]()
+            if msg is not None:  # None: nothing to report now (PX4 sends a stream on data)
+                self._send(link, msg)
 
     def _withheld(self) -> frozenset[int]:
         """ArduCopter sends no position until its EKF has aligned (about 41 s after a cold
         boot on the real one; sitl/realism.py): the streams leave them out until then.
         (Deterministic lockstep's per-frame sync still sends them: it is the clock.)"""
-        if self.dialect.name != "ardupilot" or self.commander.prearm_passed(self._t_s):
+        if self.dialect.name != "ardupilot":
             return _NOTHING
-        return _POSITIONS
+        if not self.home_set():
+            return _POSITIONS_AND_HOME
+        return _NOTHING if self.commander.prearm_passed(self._t_s) else _POSITIONS
+
+    def home_set(self) -> bool:
+        """ArduCopter sends HOME_POSITION only once its EKF has set home (sitl/realism.py)."""
+        return self._t_s >= self.commander.realism.home_set_s
 
     def _flush_status_texts(self) -> None:
         q = self.commander.status_texts

@@ -83,11 +83,15 @@ class ServicesMixin(EndpointCore):
             self._send(link, self._param_value(name), addr)
 
     def _on_param_request_read(self, link: Link, addr: Addr, m: Any) -> None:
+        """An unknown name gets no answer in either autopilot; an unknown index gets PX4's
+        "[pm] unknown param ID" text (ArduPilot: silence)."""
         if not self._for_us(m):
             return
         if m.param_index >= 0:
             if m.param_index >= len(self.params):
                 self.stats["param_unknown"] += 1
+                if self.dialect.name == "px4":
+                    self.send_status_text(Severity.INFO, f"[pm] unknown param ID: {m.param_index}")
                 return
             name = self.params.name_at(m.param_index)
         else:
@@ -98,12 +102,33 @@ class ServicesMixin(EndpointCore):
         self._send(link, self._param_value(name), addr)
 
     def _on_param_set(self, link: Link, addr: Addr, m: Any) -> None:
+        """As the real parameter servers answer (PX4 ``mavlink_parameters.cpp``, ArduPilot
+        ``GCS_Param.cpp``):
+
+        - unknown name: PX4 says "[pm] unknown param: NAME"; ArduPilot ignores it;
+        - PX4, ``param_type`` not the parameter's own: "[pm] param types mismatch param:
+          NAME", nothing written, no PARAM_VALUE; ArduPilot casts any type;
+        - ArduPilot, NaN or infinite: ignored.
+        Written values are echoed in a PARAM_VALUE. Beyond the real ones, the shim refuses a
+        value outside the documented range (the real autopilots leave that check to the
+        ground station): it echoes the value in force and says why.
+        """
         if not self._for_us(m):
             return
         name = _text(m.param_id)
+        px4 = self.dialect.name == "px4"
         if name not in self.params:
             self.stats["param_set_rejected"] += 1
-            self.send_status_text(Severity.WARNING, f"Parameter {name!r} unknown")
+            if px4:
+                self.send_status_text(Severity.INFO, f"[pm] unknown param: {name}")
+            return
+        spec = self.params.spec(name)
+        if px4 and not self.params.wire_type_matches(spec, int(m.param_type)):
+            self.stats["param_set_rejected"] += 1
+            self.send_status_text(Severity.INFO, f"[pm] param types mismatch param: {name}")
+            return
+        if not px4 and not math.isfinite(m.param_value):
+            self.stats["param_set_rejected"] += 1
             return
         problem = None
         try:

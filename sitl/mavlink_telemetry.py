@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as _common
 
-from sitl.dialects import CUSTOM_MODE_ENABLED, SAFETY_ARMED
+from sitl.dialects import CUSTOM_MODE_ENABLED, SAFETY_ARMED, Px4Modes
+from sitl.geofence import FenceState, fence_state
 from sitl.mavlink_core import EndpointCore
 
 GRAVITY_M_S2 = 9.80665
@@ -61,18 +62,33 @@ class TelemetryMixin(EndpointCore):
 
     def _heartbeat(self) -> Any:
         c = self.commander
-        base = (
-            CUSTOM_MODE_ENABLED
-            | self.dialect.modes.base_flags(c.mode)
-            | (SAFETY_ARMED if c.armed else 0)
+        modes = self.dialect.modes
+        flags = (
+            modes.base_flags(c.mode, body_rates=c.offboard_kind == "rates")
+            if isinstance(modes, Px4Modes)
+            else modes.base_flags(c.mode)
         )
+        base = CUSTOM_MODE_ENABLED | flags | (SAFETY_ARMED if c.armed else 0)
         m = self._m
         if c.crashed:
-            status = m.MAV_STATE_EMERGENCY
-        elif c.failsafe:
+            status = m.MAV_STATE_EMERGENCY  # the shim's own: a real autopilot has no crash
+        elif c.failsafe and (c.armed or self.dialect.name != "px4"):
             status = m.MAV_STATE_CRITICAL
+        elif self.dialect.name == "ardupilot":
+            # ArduCopter: BOOT while it initialises, then ``ap.land_complete ? STANDBY :
+            # ACTIVE`` (Copter::send_heartbeat): STANDBY armed on the ground too.
+            if self._t_s < c.realism.boot_s:
+                status = m.MAV_STATE_BOOT
+            else:
+                status = m.MAV_STATE_STANDBY if c.landed else m.MAV_STATE_ACTIVE
+        elif c.armed:
+            status = m.MAV_STATE_ACTIVE
+        elif not c.preflight_ok(self._t_s):
+            # PX4 (HEARTBEAT.hpp): UNINIT while disarmed and unable to arm, so 0 after a
+            # cold boot until its pre-arm checks pass, STANDBY once it could arm.
+            status = m.MAV_STATE_UNINIT
         else:
-            status = m.MAV_STATE_ACTIVE if c.armed else m.MAV_STATE_STANDBY
+            status = m.MAV_STATE_STANDBY
         return self.mav.heartbeat_encode(
             m.MAV_TYPE_QUADROTOR,
             self.dialect.mav_autopilot,
@@ -90,9 +106,21 @@ class TelemetryMixin(EndpointCore):
         health = SENSORS_PRESENT | (SENSOR_PREARM_CHECK if ready else 0)
         # PX4 reports its pre-arm check only in ``health``; ArduPilot in all three masks.
         present = SENSORS_PRESENT | (SENSOR_PREARM_CHECK if self.dialect.name == "ardupilot" else 0)
+        enabled = present
+        # The geofence (sitl/geofence.py): healthy unless the vehicle is outside an active
+        # fence, which is what ground stations read a breach from.
+        fence = self._fence()
+        bit = _common.MAV_SYS_STATUS_GEOFENCE
+        present |= bit if fence.present else 0
+        enabled |= bit if fence.enabled else 0
+        health |= bit if fence.healthy else 0
         return self.mav.sys_status_encode(
-            present, present, health, 200, 16200, -1, self._battery_remaining(), 0, 0, 0, 0, 0, 0
+            present, enabled, health, 200, 16200, -1, self._battery_remaining(), 0, 0, 0, 0, 0, 0
         )
+
+    def _fence(self) -> FenceState:
+        rel = self._st.p_ned_m - self.commander.home_p_ned_m
+        return fence_state(self.params, float(rel[0]), float(rel[1]), -float(rel[2]))
 
     def _system_time(self) -> Any:
         return self.mav.system_time_encode(int((self._unix0_s + self._t_s) * 1e6), self._boot_ms())

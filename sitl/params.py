@@ -1,9 +1,12 @@
-"""The shim's parameters: a small, documented subset of PX4's (or ArduCopter's) set.
+"""The shim's parameters: the part of PX4's (or ArduCopter's) set that the app and ground
+stations (QGroundControl, MAVProxy) read for flight modes, failsafes, geofence and
+offboard/guided behaviour.
 
-Each parameter has a wire type, a default, an inclusive range and a unit. Only
-parameters the shim actually uses are listed, plus a few that ground stations read
-to recognise the vehicle. Names and defaults follow the upstream autopilot; where the
-shim's meaning differs (there is no RC here) the doc string says so.
+Each parameter has a wire type, a default, an inclusive range and a unit; the tables are
+packaged data files (``params_px4.csv``, ``params_ardupilot.csv``). Names, types and
+defaults follow the upstream autopilot. The shim acts on some (the commander's roles below,
+the geofence in :mod:`sitl.geofence`); the rest are served so that a ground station finds
+them, and their doc string says "informational".
 
 Wire encoding (PARAM_VALUE / PARAM_SET carry every value in a float field):
 - PX4 packs INT32 values *bytewise* into that float (``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``):
@@ -18,11 +21,14 @@ ArduPilot ``WPNAV_SPEED_UP`` in cm/s.
 
 from __future__ import annotations
 
+import csv
+import io
 import math
 import struct
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from enum import IntEnum
+from importlib import resources
 
 
 class ParamType(IntEnum):
@@ -59,159 +65,36 @@ class ParamSpec:
 
 I8, I16, I32, F = ParamType.INT8, ParamType.INT16, ParamType.INT32, ParamType.REAL32
 
-# COM_OBL_RC_ACT values (PX4 "offboard loss failsafe mode").
+# COM_OBL_RC_ACT values (PX4 "offboard loss failsafe mode"; sitl/commander_failsafe.py).
 OBL_ACT_POSITION, OBL_ACT_ALTITUDE, OBL_ACT_MANUAL = 0, 1, 2
 OBL_ACT_RETURN, OBL_ACT_LAND, OBL_ACT_HOLD, OBL_ACT_TERMINATE, OBL_ACT_DISARM = 3, 4, 5, 6, 7
 
-PX4_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("MIS_TAKEOFF_ALT", F, 2.5, 0.0, 80.0, "m", "AUTO.TAKEOFF altitude above home."),
-    ParamSpec("MPC_TKO_SPEED", F, 1.5, 1.0, 5.0, "m/s", "Climb rate during AUTO.TAKEOFF."),
-    ParamSpec(
-        "MPC_LAND_SPEED",
-        F,
-        0.7,
-        0.2,
-        3.0,
-        "m/s",
-        "Descent rate during the last metres of a landing.",
-    ),
-    ParamSpec(
-        "MPC_LAND_ALT2",
-        F,
-        5.0,
-        0.0,
-        122.0,
-        "m",
-        "Below this height the landing descends at MPC_LAND_SPEED.",
-    ),
-    ParamSpec(
-        "MPC_Z_VEL_MAX_UP", F, 3.0, 0.5, 8.0, "m/s", "Maximum climb rate (auto modes and offboard)."
-    ),
-    ParamSpec(
-        "MPC_Z_VEL_MAX_DN",
-        F,
-        1.5,
-        0.5,
-        4.0,
-        "m/s",
-        "Maximum descent rate (auto modes and offboard).",
-    ),
-    ParamSpec(
-        "MPC_XY_VEL_MAX",
-        F,
-        12.0,
-        0.0,
-        20.0,
-        "m/s",
-        "Maximum horizontal speed; offboard velocities are clipped to it.",
-    ),
-    ParamSpec(
-        "MPC_XY_CRUISE", F, 5.0, 1.0, 20.0, "m/s", "Horizontal speed of RTL and reposition legs."
-    ),
-    ParamSpec(
-        "RTL_RETURN_ALT",
-        F,
-        60.0,
-        0.0,
-        150.0,
-        "m",
-        "RTL climbs to this height above home (or keeps a higher one).",
-    ),
-    ParamSpec(
-        "COM_OF_LOSS_T",
-        F,
-        1.0,
-        0.0,
-        60.0,
-        "s",
-        "Offboard setpoints older than this (sim time) are a loss.",
-    ),
-    ParamSpec(
-        "COM_OBL_RC_ACT",
-        I32,
-        0,
-        0,
-        7,
-        "",
-        "Offboard loss action: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, "
-        "6 Terminate, 7 Disarm. The shim has no RC, so 0, 1 and 2 fall back to Hold.",
-    ),
-    ParamSpec(
-        "COM_DISARM_LAND",
-        F,
-        2.0,
-        -1.0,
-        20.0,
-        "s",
-        "Auto-disarm this long after landing (<= 0: never).",
-    ),
-    ParamSpec(
-        "COM_DISARM_PRFLT",
-        F,
-        10.0,
-        -1.0,
-        20.0,
-        "s",
-        "Auto-disarm this long after arming without a takeoff (<= 0: never).",
-    ),
-    ParamSpec(
-        "SYS_AUTOSTART",
-        I32,
-        4001,
-        0,
-        9999999,
-        "",
-        "Airframe id (4001 generic quadrotor x); informational.",
-    ),
-    ParamSpec("MAV_TYPE", I32, 2, 0, 100, "", "MAVLink vehicle type (2 quadrotor); informational."),
-)
 
-ARDUPILOT_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec(
-        "GUID_TIMEOUT",
-        F,
-        3.0,
-        0.1,
-        5.0,
-        "s",
-        "GUIDED velocity/rate targets older than this: stop and hold.",
-    ),
-    ParamSpec("WPNAV_SPEED_UP", F, 250.0, 10.0, 1000.0, "cm/s", "Climb rate of a GUIDED takeoff."),
-    ParamSpec("WPNAV_SPEED_DN", F, 150.0, 10.0, 500.0, "cm/s", "Descent rate above LAND_ALT_LOW."),
-    ParamSpec("WPNAV_SPEED", F, 1000.0, 20.0, 2000.0, "cm/s", "Horizontal speed of the RTL leg."),
-    ParamSpec(
-        "LAND_SPEED", F, 50.0, 30.0, 200.0, "cm/s", "Descent rate of the final landing stage."
-    ),
-    ParamSpec(
-        "LAND_ALT_LOW",
-        I16,
-        1000,
-        100,
-        10000,
-        "cm",
-        "Below this height LAND descends at LAND_SPEED.",
-    ),
-    ParamSpec(
-        "RTL_ALT",
-        I32,
-        1500,
-        30,
-        300000,
-        "cm",
-        "RTL climbs to this height above home (or keeps a higher one).",
-    ),
-    ParamSpec("PILOT_SPEED_UP", I16, 250, 50, 500, "cm/s", "Maximum climb rate."),
-    ParamSpec(
-        "DISARM_DELAY",
-        I8,
-        10,
-        0,
-        127,
-        "s",
-        "Auto-disarm this long after landing / arming without takeoff (0: never).",
-    ),
-    ParamSpec("FRAME_CLASS", I8, 1, 0, 15, "", "Frame class (1 quad); informational."),
-)
+def _load_table(filename: str) -> tuple[ParamSpec, ...]:
+    """One autopilot's parameter table from its packaged CSV (name, type, default, min,
+    max, unit, doc). A data file, not code: the table is long and only data."""
+    text = resources.files("sitl").joinpath(filename).read_text(encoding="utf-8")
+    types = {"F": F, "I8": I8, "I16": I16, "I32": I32}
+    return tuple(
+        ParamSpec(
+            row["name"],
+            types[row["type"]],
+            float(row["default"]),
+            float(row["min"]),
+            float(row["max"]),
+            row["unit"],
+            row["doc"],
+        )
+        for row in csv.DictReader(io.StringIO(text))
+    )
+
+
+# Names, wire types and defaults are the upstream autopilot's (PX4's PARAM_DEFINE_* and
+# module.yaml files; ArduCopter's Parameters.cpp/.h and the libraries' var_info tables).
+# Ranges are the documented ones; the shim enforces them (the real autopilots leave that
+# to the ground station), because a value outside them would break the simulation.
+PX4_PARAMS: tuple[ParamSpec, ...] = _load_table("params_px4.csv")
+ARDUPILOT_PARAMS: tuple[ParamSpec, ...] = _load_table("params_ardupilot.csv")
 
 PARAM_TABLES: Mapping[str, tuple[ParamSpec, ...]] = {
     "px4": PX4_PARAMS,
@@ -369,10 +252,29 @@ class ParamStore:
     def from_wire(self, name: str, wire: float, wire_type: int, bytewise: bool) -> float:
         """The value a PARAM_SET means, given the stored parameter's type.
 
-        PX4 (bytewise): an INT32 parameter sent with an integer ``param_type`` has its bits
-        in the float; sent as REAL32 its float value is taken (and must be integral).
+        PX4 (bytewise): an INT32 parameter's bits are in the float (the caller has already
+        refused a ``param_type`` that is not the parameter's own, as PX4 does).
+        ArduPilot (C cast) ignores ``param_type`` and casts the float to the parameter's
+        type as ``AP_Param::set_float`` does: 0.01 added away from zero, truncated, clamped
+        to the integer type's range.
         """
         spec = self.spec(name)
-        if spec.type is ParamType.INT32 and bytewise and wire_type != ParamType.REAL32:
+        if spec.type is ParamType.INT32 and bytewise:
             return float(decode_bytewise(wire))
+        if spec.type.is_int and not bytewise and math.isfinite(wire):
+            lo, hi = _INT_RANGES[spec.type]
+            return float(max(lo, min(hi, math.trunc(wire + math.copysign(0.01, wire)))))
         return float(wire)
+
+    @staticmethod
+    def wire_type_matches(spec: ParamSpec, wire_type: int) -> bool:
+        """PX4 writes a PARAM_SET only if its ``param_type`` is the parameter's: INT32 for
+        an INT32 parameter, REAL32 for a float one ("param types mismatch" otherwise)."""
+        return wire_type == int(spec.type)
+
+
+_INT_RANGES: Mapping[ParamType, tuple[int, int]] = {
+    ParamType.INT8: (-(2**7), 2**7 - 1),
+    ParamType.INT16: (-(2**15), 2**15 - 1),
+    ParamType.INT32: (-(2**31), 2**31 - 1),
+}

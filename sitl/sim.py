@@ -38,6 +38,7 @@ from i2s_flight.types import Frame, Pose
 from sitl.camera import CameraRenderer, CameraSpec, T_ned_cam
 from sitl.clock import LockstepGate, RealtimePacer
 from sitl.commander import Commander
+from sitl.estimator import EstimatorError, EstimatorNoise
 from sitl.judge import EpisodeResult, Judge, Outcome
 from sitl.mavlink_px4 import MavlinkEndpoint, MavlinkPorts
 from sitl.params import ParamStore
@@ -81,6 +82,9 @@ class SimConfig:
     # autopilots did (issue 16). ``ideal``: none of it, for tests that need an exact vehicle.
     ideal: bool = False
     prearm_s: float | None = None  # None: drawn from the seed for the dialect
+    # The autopilot's estimate vs the truth (sitl/estimator.py); None: the strict defaults
+    # (sitl/realism.ESTIMATOR_DEFAULTS), or none with ``ideal``. Drawn from ``seed``.
+    estimator: EstimatorNoise | None = None
 
     def __post_init__(self) -> None:
         if self.autopilot not in ("px4", "ardupilot"):
@@ -121,12 +125,22 @@ class Simulator:
                 ),
             )
             self.params = ParamStore(cfg.autopilot)
+            realism = Realism.for_sim(
+                cfg.autopilot,
+                cfg.seed,
+                ideal=cfg.ideal,
+                prearm_s=cfg.prearm_s,
+                estimator=cfg.estimator,
+            )
+            # What the autopilot believes: MAVLink reports it and the flight modes fly on it;
+            # the judge, the camera and the privileged outputs keep the truth.
+            self.estimator = EstimatorError(realism.estimator, cfg.seed, self.vehicle.dt_s)
             self.commander = Commander(
                 self.params,
                 np.asarray(self.world.spawn_p_ned_m, dtype=float),
                 self.world.spawn_yaw_rad,
                 cfg.autopilot,
-                Realism.for_sim(cfg.autopilot, cfg.seed, ideal=cfg.ideal, prearm_s=cfg.prearm_s),
+                realism,
             )
             self.ports = MavlinkPorts.for_instance(cfg.instance)
             self.endpoint = MavlinkEndpoint(self.commander, self.params, self.ports, cfg.autopilot)
@@ -204,9 +218,11 @@ class Simulator:
         cfg = self.config
         dt_s = self.vehicle.dt_s
         prev_p = self.vehicle.state.p_ned_m.copy()
-        self.endpoint.service(self.t_s, time.monotonic(), self.vehicle.state)
-        target: ControlTarget = self.commander.update(self.t_s, self.vehicle.state)
-        self.vehicle.step(target)
+        believed = self.reported_state
+        self.endpoint.service(self.t_s, time.monotonic(), believed)
+        target: ControlTarget = self.commander.update(self.t_s, believed)
+        self.vehicle.step(self.estimator.to_truth(target))
+        self.estimator.step()
         self.t_s += dt_s
         self.ticks += 1
         st = self.vehicle.state
@@ -244,7 +260,7 @@ class Simulator:
         )
         if self._zenoh is not None and self._cam_pub is not None and not self.camera_paused:
             if self.config.deterministic:
-                self.endpoint.sync(self.t_s, time.monotonic(), st)
+                self.endpoint.sync(self.t_s, time.monotonic(), self.reported_state)
             self._publish_frame(frame, st)
             if self.config.lockstep and self.gate.attached:
                 acked = self.gate.wait(self.frame_index, idle=self._idle_while_waiting(frame))
@@ -276,13 +292,13 @@ class Simulator:
 
         def idle() -> None:
             now = time.monotonic()
-            st = self.vehicle.state
-            self.endpoint.service(self.t_s, now, st)
+            believed = self.reported_state
+            self.endpoint.service(self.t_s, now, believed)
             if self.config.deterministic and now - last_resend[0] >= RESEND_S:
                 last_resend[0] = now
                 self.endpoint.resend_streams()
-                self.endpoint.sync(self.t_s, now, st)
-                self._publish_frame(frame, st)
+                self.endpoint.sync(self.t_s, now, believed)
+                self._publish_frame(frame, self.vehicle.state)
 
         return idle
 
@@ -357,6 +373,11 @@ class Simulator:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    @property
+    def reported_state(self) -> VehicleState:
+        """The autopilot's estimate of the vehicle (the truth itself with no estimator)."""
+        return self.estimator.estimate(self.vehicle.state)
 
     @property
     def outcome(self) -> Outcome:

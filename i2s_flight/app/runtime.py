@@ -8,7 +8,9 @@ Tasks (one asyncio TaskGroup around the mission, the core's):
 2. Watchdog: camera stale (> 0.5 s) -> hold and flag the fault; position stale (> 0.5 s,
    its own age, whatever the HEARTBEATs say) -> the governor holds ("stale"), fault
    "position_stale" until positions come back; autopilot heartbeat lost (> 1.5 s) -> stop
-   commanding and raise :class:`LinkLost`.
+   commanding and raise :class:`LinkLost`; the vehicle left the offboard mode while we
+   commanded it (a pilot's switch, the autopilot's own failsafe) -> stop commanding, abort
+   the mission with :class:`TakenOver` and leave the vehicle to the autopilot.
 3. The camera pump: the newest frame for the skills (:mod:`i2s_flight.app.drone_timing`).
 4. The mission itself, as a coroutine handed to :meth:`FlightRuntime.run`. Skills set
    commands with :meth:`FlightRuntime.command`; an abort (SIGINT, a fault) cancels the
@@ -60,6 +62,12 @@ from i2s_flight.types import BodyVelocityCommand, Frame, Twist
 log = logging.getLogger(__name__)
 
 
+class TakenOver(FlightFault):
+    """The autopilot left the offboard mode (OFFBOARD, GUIDED) while the app commanded it:
+    a pilot switched modes or a failsafe took over. The app stops commanding and does not
+    land or switch modes afterwards: whoever took over keeps the vehicle."""
+
+
 @dataclass(frozen=True)
 class RuntimeConfig(StreamConfig):
     setpoint_rate_hz: float = 20.0
@@ -103,6 +111,7 @@ class FlightRuntime(RuntimeCore[BodyVelocityCommand]):
         self._init_core(camera, flightlog, self.config.setpoint_rate_hz, wall, keep_intervals)
         self._last_sent: BodyVelocityCommand | None = None
         self._offboard = False
+        self.taken_over: str | None = None  # the mode the autopilot left offboard for
         self.position_fault = False
         self.last_result: GovernorResult | None = None
         self._frame: Frame | None = None  # the newest frame
@@ -220,6 +229,8 @@ class FlightRuntime(RuntimeCore[BodyVelocityCommand]):
         leave offboard, land and wait for the ground. With the link lost nothing is sent."""
         if self.link_lost:
             return "link lost: nothing sent"
+        if self.taken_over is not None:
+            return f"left to the autopilot ({self.taken_over}): nothing sent"
         self.clear_abort()
         try:
             t = self.autopilot.telemetry()
@@ -363,6 +374,7 @@ class FlightRuntime(RuntimeCore[BodyVelocityCommand]):
             self.config.heartbeat_lost_s,
             "autopilot HEARTBEAT",
         )
+        self._watch_mode(self.autopilot.telemetry())
         # The stream holds at once (snapshot() is None); this records the fault.
         stale, why = self._position_stale(self.autopilot.telemetry())
         self.position_fault = self._flag(
@@ -371,3 +383,23 @@ class FlightRuntime(RuntimeCore[BodyVelocityCommand]):
         if await self._watch_camera():
             async with self._frame_cond:
                 self._frame_cond.notify_all()  # waiters on the sim clock give up now
+
+    def _watch_mode(self, t: Telemetry) -> None:
+        """While we command it, the vehicle stays in offboard (entering it was confirmed
+        from the HEARTBEAT, and leaving it goes through :meth:`leave_offboard`); any other
+        mode means someone else took over: nothing more is sent, the mission is aborted."""
+        if not self._offboard or self.link_lost or t.offboard or self.taken_over is not None:
+            return
+        self._offboard = False  # the stream sends only while engaged
+        self._cmd = None
+        self.taken_over = t.mode or "another mode"
+        f = TakenOver(
+            "taken_over",
+            f"the autopilot left offboard for {self.taken_over} (a pilot's switch or a "
+            "failsafe): no more setpoints, the vehicle is left to it",
+        )
+        self.faults.append(f)
+        if self.log is not None:
+            self.log.fault(str(f))
+        log.warning("%s", f)
+        self.abort(str(f))

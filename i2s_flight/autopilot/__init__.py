@@ -2,7 +2,7 @@
 
 ``open_autopilot("mavlink", "udpin://0.0.0.0:14540")`` (pymavlink; PX4 or ArduPilot,
 detected from the HEARTBEAT or forced with ``dialect="px4"|"ardupilot"``) or
-``open_autopilot("mavsdk", ...)`` (MAVSDK 4.x, PX4). A backend's module (and its
+``open_autopilot("mavsdk", ...)`` (MAVSDK 4.x; PX4 or ArduPilot, from the HEARTBEAT). A backend's module (and its
 pymavlink or MAVSDK import) loads only when one is built.
 """
 

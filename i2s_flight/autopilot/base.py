@@ -1,7 +1,7 @@
 """The Autopilot protocol, its telemetry snapshot, typed errors and the backend registry.
 
 Every backend (``mavlink``: pymavlink, PX4 or ArduPilot dialect; ``mavsdk``: MAVSDK 4.x
-native) implements :class:`Autopilot` and passes ``tests/autopilot/test_contract.py``.
+native, PX4 or ArduPilot) implements :class:`Autopilot` and passes ``tests/autopilot/test_contract.py``.
 The app streams :class:`~i2s_flight.types.BodyVelocityCommand` through
 :meth:`Autopilot.send_velocity_body` and never asks which backend it has.
 
@@ -16,12 +16,14 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from i2s_flight.autopilot.statustext import TextChunks
 from i2s_flight.frame_clock import TickClock, WallClock
 from i2s_flight.registry import Registry
 from i2s_flight.types import BodyVelocityCommand
@@ -32,13 +34,19 @@ IN_AIR_STATES = frozenset({LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING})
 
 #: MAVSDK's heartbeat timeout: no HEARTBEAT for this long (wall clock) and the link is lost.
 LINK_TIMEOUT_S = 3.0
-#: ``takeoff`` returns once the height above home is this close to the target and the
-#: climb has (almost) stopped, so a velocity command right after it does not overshoot.
-TAKEOFF_TOLERANCE_M = 0.2
+#: ``takeoff`` returns once the autopilot's own climb is over (its landed state has left
+#: TAKEOFF, where it reports one: PX4 and ArduCopter both do), the climb has (almost)
+#: stopped, so a velocity command right after it does not overshoot, and the height is
+#: this close to the target. 0.5 m: a real estimate's altitude wanders (GPS/baro noise;
+#: PX4's own altitude acceptance NAV_MC_ALT_RAD is 0.8 m), and 0.2 m assumed a perfect one.
+TAKEOFF_TOLERANCE_M = 0.5
 TAKEOFF_SETTLED_M_S = 0.3
 
 
 def at_takeoff_height(t: Telemetry, target_m: float) -> bool:
+    """The take-off is done: see :data:`TAKEOFF_TOLERANCE_M`."""
+    if t.landed_state in (LANDED_TAKEOFF, LANDED_ON_GROUND):
+        return False  # the autopilot is still climbing (or has not left the ground)
     return (
         abs(t.height_m - target_m) <= TAKEOFF_TOLERANCE_M
         and abs(float(t.v_ned_m_s[2])) <= TAKEOFF_SETTLED_M_S
@@ -150,6 +158,43 @@ class NotReady(StateTimeout):
     def __init__(self, reasons: list[str], timeout_s: float, last: Telemetry) -> None:
         self.reasons = reasons
         super().__init__(f"ready ({'; '.join(reasons) or 'unknown'})", timeout_s, last)
+
+
+class RecentTexts:
+    """The autopilot's last few STATUSTEXTs, numbered: what it said since a command was
+    sent (PX4 accepts OFFBOARD without setpoints and explains only in a text)."""
+
+    def __init__(self, keep: int = 16) -> None:
+        self._texts: deque[str] = deque(maxlen=keep)
+        self._chunks = TextChunks()
+        self.count = 0
+
+    def add(self, text: str) -> None:
+        self._texts.append(text)
+        self.count += 1
+
+    def add_message(self, text: str, text_id: int = 0, chunk_seq: int = 0) -> list[str]:
+        """One STATUSTEXT message as received: its text, once whole (MAVLink 2 splits texts
+        over 50 characters into chunks, :mod:`~i2s_flight.autopilot.statustext`), is kept
+        and returned; a chunk that does not end a text returns nothing yet."""
+        done = self._chunks.add(text, text_id, chunk_seq)
+        for whole in done:
+            self.add(whole)
+        return done
+
+    def since(self, mark: int) -> list[str]:
+        n = min(self.count - mark, len(self._texts))
+        return list(self._texts)[len(self._texts) - n :] if n > 0 else []
+
+
+def said_since(e: StateTimeout, texts: RecentTexts, mark: int) -> StateTimeout:
+    """``e`` with what the autopilot said since ``mark`` (itself when it said nothing)."""
+    new = texts.since(mark)
+    if not new:
+        return e
+    return StateTimeout(
+        f"{e.what} (accepted, but the autopilot said: {'; '.join(new)})", e.timeout_s, e.last
+    )
 
 
 class VehicleStateError(AutopilotError):
@@ -319,7 +364,8 @@ class Autopilot(Protocol):
         ...
 
     async def takeoff(self, alt_m: float | None = None, timeout_s: float = 30.0) -> None:
-        """Climb to ``alt_m`` above home (None: the autopilot's default); returns within 0.2 m."""
+        """Climb to ``alt_m`` above home (None: the autopilot's default); returns once the
+        climb is over (:func:`at_takeoff_height`)."""
         ...
 
     async def land(self, timeout_s: float = 60.0, wait: bool = True) -> None:

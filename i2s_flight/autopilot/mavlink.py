@@ -33,6 +33,7 @@ from i2s_flight.autopilot.base import (
     ConnectionTimeout,
     NotConnected,
     NotReady,
+    RecentTexts,
     StateTimeout,
     arm_until_accepted,
     at_takeoff_height,
@@ -155,6 +156,7 @@ class MavlinkAutopilot(MavlinkReceiver, MavlinkCommands):
         self._sys_status: tuple[int, int, int] | None = None  # present, enabled, health
         self._last_home_request = -math.inf
         self._last_text = ""  # the autopilot's last STATUSTEXT, for a refusal's reason
+        self._texts = RecentTexts()  # what it said since a command (mode changes)
         self._autopilot_signs = False  # its HEARTBEATs come signed
         self._tcp_closed: TcpClosed | None = None  # a TCP link's one "closed" line
         self._gate = MessageGate()  # NaN/inf/out-of-range telemetry is refused and logged
@@ -307,7 +309,7 @@ class MavlinkAutopilot(MavlinkReceiver, MavlinkCommands):
 
     async def arm(self, timeout_s: float = 5.0) -> None:
         """Arm as a ground station does: first the mode to arm in (ArduPilot: GUIDED; PX4:
-        out of LAND/RTL), then ARM, asked again while the answer is "not yet" (pre-arm
+        out of LAND/RTL/OFFBOARD), then ARM, asked again while the answer is "not yet" (pre-arm
         checks still failing after a cold boot) until ``timeout_s``; the autopilot's own
         last text says why it refused."""
         dialect = self._require("arm")
@@ -351,8 +353,8 @@ class MavlinkAutopilot(MavlinkReceiver, MavlinkCommands):
 
     async def takeoff(self, alt_m: float | None = None, timeout_s: float = 30.0) -> None:
         """1. the target height (PX4: MIS_TAKEOFF_ALT, set or read), 2. ArduPilot: GUIDED,
-        3. NAV_TAKEOFF, 4. wait until within 0.2 m of the target with the climb
-        stopped (fails if it disarms)."""
+        3. NAV_TAKEOFF, 4. wait until the climb is over near the target, ``at_takeoff_height``
+        (fails if it disarms)."""
         dialect = self._require("takeoff")
         deadline = Deadline(timeout_s)
         if alt_m is not None and not (math.isfinite(alt_m) and alt_m > 0):

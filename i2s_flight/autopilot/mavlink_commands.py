@@ -19,7 +19,10 @@ from i2s_flight.autopilot.base import (
     CommandDenied,
     CommandTimeout,
     NotConnected,
+    RecentTexts,
+    StateTimeout,
     Telemetry,
+    said_since,
     wait_for_state,
 )
 from i2s_flight.autopilot.mavlink_dialect import Dialect, command_name, result_name
@@ -64,6 +67,7 @@ class MavlinkCommands:
     _command_timeout_s: float
     _command_attempts: int
     _last_home_request: float
+    _texts: RecentTexts  # the autopilot's recent STATUSTEXTs (MavlinkReceiver's)
 
     def telemetry(self) -> Telemetry:  # MavlinkReceiver's, first in the MRO
         raise NotImplementedError
@@ -161,11 +165,17 @@ class MavlinkCommands:
         base = m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
             m2.MAV_MODE_FLAG_SAFETY_ARMED if self._armed else 0
         )
+        mark = self._texts.count
         await self._command(m2.MAV_CMD_DO_SET_MODE, base, main, sub)
-        await wait_for_state(
-            self.telemetry,
-            lambda t: t.mode == mode,
-            what=f"mode {mode} in the HEARTBEAT",
-            timeout_s=min(deadline.left(), MODE_CONFIRM_S),
-            clock=self.clock,
-        )
+        # An ACCEPTED is not the mode: PX4 acknowledges OFFBOARD without a setpoint stream
+        # and stays where it is ("Switching to Offboard is currently not available").
+        try:
+            await wait_for_state(
+                self.telemetry,
+                lambda t: t.mode == mode,
+                what=f"mode {mode} in the HEARTBEAT",
+                timeout_s=min(deadline.left(), MODE_CONFIRM_S),
+                clock=self.clock,
+            )
+        except StateTimeout as e:
+            raise said_since(e, self._texts, mark) from None

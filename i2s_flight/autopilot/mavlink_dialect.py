@@ -76,7 +76,8 @@ class Dialect:
     message_rates_hz: Mapping[int, float]  # SET_MESSAGE_INTERVAL at connect
     # Arming: the mode to be in first (ArduCopter refuses to arm in LAND, where every
     # mission ends: "Arm: LAND mode not armable"), the modes that must be left first
-    # (PX4 refuses LAND and RTL), and the answers that mean "not yet" (pre-arm checks).
+    # (PX4 refuses LAND and RTL, and OFFBOARD without a setpoint stream), and the answers
+    # that mean "not yet" (pre-arm checks).
     arm_mode: str | None
     not_armable: frozenset[str]
     arm_not_yet: frozenset[int]
@@ -102,7 +103,9 @@ PX4 = Dialect(
     takeoff_alt_param="MIS_TAKEOFF_ALT",
     takeoff_mode=None,
     arm_mode=None,
-    not_armable=frozenset({"LAND", "RTL"}),
+    # OFFBOARD too: disarmed, PX4 returns to the last mode the user chose, so an offboard
+    # flight that ended in a failsafe landing waits in OFFBOARD with no stream to arm in.
+    not_armable=frozenset({"LAND", "RTL", "OFFBOARD"}),
     # "Arming denied: Resolve system health failures first" for ~4.3 s after a cold boot.
     arm_not_yet=frozenset({m2.MAV_RESULT_TEMPORARILY_REJECTED}),
     # PX4 streams the rest by default on the onboard link; MAVSDK asks for this one too.

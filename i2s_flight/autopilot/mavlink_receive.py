@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as m2
 
-from i2s_flight.autopilot.base import IN_AIR_STATES, LANDED_ON_GROUND, Telemetry
+from i2s_flight.autopilot.base import IN_AIR_STATES, LANDED_ON_GROUND, RecentTexts, Telemetry
 from i2s_flight.autopilot.mavlink_checks import MessageGate
 from i2s_flight.autopilot.mavlink_dialect import (
     BY_AUTOPILOT_ID,
@@ -71,6 +71,7 @@ class MavlinkReceiver:
     _origin: PositionOrigin
     _sys_status: tuple[int, int, int] | None
     _last_text: str
+    _texts: RecentTexts
     _autopilot_signs: bool
 
     def _read_loop(self) -> None:
@@ -145,8 +146,10 @@ class MavlinkReceiver:
             if waiter is not None and not waiter.done():
                 waiter.set_result(msg)
         elif kind == "STATUSTEXT":
-            self._last_text = str(msg.text)
-            log.info("autopilot: %s", msg.text)
+            chunk = (str(msg.text), int(getattr(msg, "id", 0)), int(getattr(msg, "chunk_seq", 0)))
+            for text in self._texts.add_message(*chunk):
+                self._last_text = text
+                log.info("autopilot: %s", text)
 
     def _on_heartbeat(self, msg: Any, src: tuple[int, int]) -> None:
         if msg.type == m2.MAV_TYPE_GCS or msg.autopilot == m2.MAV_AUTOPILOT_INVALID:

@@ -1,4 +1,5 @@
-"""MAVSDK backend: the native 4.x binding (``libcmavsdk``, no ``mavsdk_server``). PX4.
+"""MAVSDK backend: the native 4.x binding (``libcmavsdk``, no ``mavsdk_server``). PX4 and
+ArduCopter (what it does differently there: :mod:`~i2s_flight.autopilot.mavsdk_ardupilot`).
 
 Telemetry arrives as ``TelemetryAsync.subscribe_*()`` async generators, each consumed by
 one task that closes its generator (and so unsubscribes) in ``finally``. The HEARTBEAT
@@ -18,25 +19,23 @@ MAVSDK differences the app should know about:
 from __future__ import annotations
 
 import asyncio
-import atexit
 import contextlib
-import functools
 import json
 import logging
 import math
-import re
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any, TypeVar
 
 import numpy as np
-from mavsdk import LogLevel, log_subscribe, log_unsubscribe
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
+from mavsdk.asyncio.autopilot import Autopilot as AutopilotType
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+from i2s_flight.autopilot import mavsdk_ardupilot as apm
 from i2s_flight.autopilot.base import (
     IN_AIR_STATES,
     LANDED_ON_GROUND,
@@ -47,70 +46,43 @@ from i2s_flight.autopilot.base import (
     ConnectionTimeout,
     NotConnected,
     NotReady,
+    RecentTexts,
     StateTimeout,
     Telemetry,
     arm_until_accepted,
     at_takeoff_height,
     check_command,
     ready_check,
+    said_since,
     wait_for_state,
 )
+from i2s_flight.autopilot.mavsdk_convert import mode_name, to_velocity_body_yawspeed
+from i2s_flight.autopilot.mavsdk_log import route_native_log
 from i2s_flight.autopilot.origin import PositionOrigin
 from i2s_flight.autopilot.url import ConnectionUrl, parse_url
 from i2s_flight.frame_clock import TickClock, WallClock
 from i2s_flight.types import BodyVelocityCommand
 
 log = logging.getLogger(__name__)
-NOT_ARMABLE_MODES = frozenset({"LAND", "RTL"})  # PX4 refuses to arm there
+# PX4 refuses to arm there (OFFBOARD: no setpoint stream yet; disarmed, PX4 goes back to
+# the last mode the user chose, OFFBOARD after a failsafe landing from it).
+NOT_ARMABLE_MODES = frozenset({"LAND", "RTL", "OFFBOARD"})
 # MAVSDK's names for PX4's "not yet" (TEMPORARILY_REJECTED comes back as COMMAND_DENIED).
 ARM_NOT_YET = frozenset({"COMMAND_DENIED", "TEMPORARILY_REJECTED", "BUSY"})
-native_log = logging.getLogger(f"{__name__}.lib")  # libcmavsdk's own messages
 
 T = TypeVar("T")
 PROOF_OF_LIFE_S = 0.3  # MAVSDK streams the first setpoint at 20 Hz; let some reach PX4
 MODE_CONFIRM_S = 2.5
 COMMAND_TIMEOUT_S = 5.0  # MAVSDK's own retries end well before this
-_MODE_NAMES = {"RETURN_TO_LAUNCH": "RTL"}  # otherwise MAVSDK's FlightMode names
-_ANSI_ESCAPE = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]")
-
-
-def _on_native_log(level: LogLevel, message: str, file: str | None, line: int) -> bool:
-    """One libcmavsdk message as a DEBUG record; True: MAVSDK prints nothing itself."""
-    where = f" ({file}:{line})" if file else ""
-    text = _ANSI_ESCAPE.sub("", message).rstrip()
-    native_log.debug("MAVSDK %s: %s%s", level.name.lower(), text, where)
-    return True
-
-
-@functools.cache  # once a process: the subscription is libcmavsdk's, not one Mavsdk's
-def _route_native_log() -> None:
-    """Send libcmavsdk's log through ours. Left to itself it writes to stdout from its own
-    threads: lines with colour codes and another clock format among ours, through the
-    live display and into log files (issue 18). Its warnings and errors are DEBUG too:
-    the failures the app must hear of come back from the call that failed (a
-    MavsdkConnectionError, a result code, our timeouts) and it reports those itself."""
-    log_subscribe(_on_native_log)
-    # A MAVSDK thread left running must not call into an interpreter that is shutting down.
-    atexit.register(log_unsubscribe)
-
-
-def _mode_name(flight_mode: Any) -> str:
-    name = getattr(flight_mode, "name", str(flight_mode))
-    return _MODE_NAMES.get(name, name)
-
-
-def to_velocity_body_yawspeed(cmd: BodyVelocityCommand) -> VelocityBodyYawspeed:
-    """Our rad/s yaw rate to MAVSDK's deg/s."""
-    fwd, right, down = (float(v) for v in cmd.v_level_frd_m_s)
-    return VelocityBodyYawspeed(fwd, right, down, math.degrees(cmd.yaw_rate_rad_s))
 
 
 class SigningUnsupported(AutopilotError, ValueError):
     """A signing key given to a backend that cannot sign."""
 
 
-class MavsdkAutopilot:
-    """The :class:`~i2s_flight.autopilot.base.Autopilot` protocol over MAVSDK 4.x (PX4).
+class MavsdkAutopilot(apm.ArduPilotCommands):
+    """The :class:`~i2s_flight.autopilot.base.Autopilot` protocol over MAVSDK 4.x (PX4 or
+    ArduCopter, from the autopilot's HEARTBEAT).
 
     ``component_type``: what MAVSDK identifies as (``GROUND_STATION``: sysid 245, compid 190).
     """
@@ -148,6 +120,8 @@ class MavsdkAutopilot:
         self._telemetry: TelemetryAsync | None = None
         self._action: ActionAsync | None = None
         self._offboard: OffboardAsync | None = None
+        self._direct: MavlinkDirectAsync | None = None
+        self._ardupilot = False  # ArduCopter: modes and streams of our own (mavsdk_ardupilot)
         self._tasks: list[asyncio.Task[None]] = []
         self._closed = False
         self._sysid = 0
@@ -163,6 +137,7 @@ class MavsdkAutopilot:
         self._in_air = False
         self._health_ok = False
         self._last_text = ""  # the autopilot's last STATUSTEXT, for a refusal's reason
+        self._texts = RecentTexts()  # what it said since a command (mode changes)
         self._home_local: np.ndarray | None = None
         self._origin = PositionOrigin()  # home x/y, the ground's z (not home's: it moves)
         self._last_heartbeat = -math.inf
@@ -177,7 +152,7 @@ class MavsdkAutopilot:
             return
         if self._closed:
             raise AutopilotError(f"{self.name}: closed; make a new one to reconnect")
-        _route_native_log()  # before Mavsdk(): it says its version on creation
+        route_native_log()  # before Mavsdk(): it says its version on creation
         cfg = Configuration.create_with_component_type(self._component_type)
         self._mavsdk = Mavsdk(cfg)
         try:
@@ -199,7 +174,8 @@ class MavsdkAutopilot:
         tel = self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
-        direct = MavlinkDirectAsync(system)
+        direct = self._direct = MavlinkDirectAsync(system)
+        self._ardupilot = await system.autopilot_type() == AutopilotType.ARDUPILOT
         self._tasks = [
             self._consume(tel.subscribe_position_velocity_ned(), self._on_position),
             self._consume(tel.subscribe_attitude_quaternion(), self._on_quaternion),
@@ -213,11 +189,19 @@ class MavsdkAutopilot:
             self._consume(direct.subscribe_message("STATUSTEXT"), self._on_text),
         ]
         log.info(
-            "connected to %s: system %d (MAVSDK %s)",
+            "connected to %s: system %d, %s (MAVSDK %s)",
             self.url,
             self._sysid,
+            "ArduPilot" if self._ardupilot else "PX4",
             await self._mavsdk.version(),
         )
+        if self._ardupilot:  # it streams nothing unasked (issue 16 #7)
+            for msg_id, rate_hz in apm.STREAMS_HZ.items():
+                await self._direct_command(
+                    f"SET_MESSAGE_INTERVAL {msg_id}",
+                    apm.interval_command(self._sysid, 1, msg_id, rate_hz),
+                    timeout_s,
+                )
 
     def _consume(
         self, stream: AsyncIterator[T], on_item: Callable[[T], None]
@@ -273,7 +257,8 @@ class MavsdkAutopilot:
         self._armed = bool(armed)
 
     def _on_flight_mode(self, mode: Any) -> None:
-        self._mode = _mode_name(mode)
+        if not self._ardupilot:  # ArduCopter's mode comes from its HEARTBEAT (_on_heartbeat)
+            self._mode = mode_name(mode)
 
     def _on_landed_state(self, state: Any) -> None:
         self._landed_state = int(state)
@@ -287,11 +272,17 @@ class MavsdkAutopilot:
     def _on_text(self, msg: Any) -> None:
         if msg.system_id == self._sysid:
             with contextlib.suppress(ValueError, KeyError, TypeError):
-                self._last_text = str(json.loads(msg.fields_json)["text"])
+                f = json.loads(msg.fields_json)
+                for text in self._texts.add_message(
+                    str(f["text"]), int(f.get("id", 0)), int(f.get("chunk_seq", 0))
+                ):
+                    self._last_text = text
 
     def _on_heartbeat(self, msg: Any) -> None:
         if msg.system_id == self._sysid and msg.component_id == 1:
             self._last_heartbeat = time.monotonic()
+            if self._ardupilot:
+                self._mode = apm.heartbeat_mode(msg.fields_json) or self._mode
 
     def _on_home(self, msg: Any) -> None:
         if msg.system_id != self._sysid:
@@ -313,7 +304,7 @@ class MavsdkAutopilot:
             yaw_rad=self._yaw,
             armed=self._armed,
             mode=self._mode,
-            offboard=self._mode == "OFFBOARD",
+            offboard=self._mode == self._offboard_mode,
             in_air=self._in_air or self._landed_state in IN_AIR_STATES,
             landed_state=self._landed_state,
             heartbeat_age_s=time.monotonic() - self._last_heartbeat,
@@ -339,10 +330,21 @@ class MavsdkAutopilot:
                 raise CommandTimeout(what, 3, 0.5) from e
             raise CommandDenied(what, result) from e
 
-    async def _confirm_mode(self, mode: str, timeout_s: float) -> None:
-        await wait_for_state(
-            self.telemetry, lambda t: t.mode == mode, what=f"mode {mode}", timeout_s=timeout_s
-        )
+    async def _confirm_mode(self, mode: str, timeout_s: float, mark: int | None = None) -> None:
+        """The mode in the telemetry: an accepted command is not the mode (PX4 accepts
+        OFFBOARD without setpoints and stays put). ``mark``: the text count before asking."""
+        try:
+            await wait_for_state(
+                self.telemetry, lambda t: t.mode == mode, what=f"mode {mode}", timeout_s=timeout_s
+            )
+        except StateTimeout as e:
+            if mark is None:
+                raise
+            raise said_since(e, self._texts, mark) from None
+
+    @property
+    def _offboard_mode(self) -> str:
+        return apm.OFFBOARD_MODE if self._ardupilot else "OFFBOARD"
 
     # --- the protocol -----------------------------------------------------------------
     async def wait_ready(self, timeout_s: float = 20.0) -> None:
@@ -372,16 +374,21 @@ class MavsdkAutopilot:
         return reasons
 
     async def arm(self, timeout_s: float = 5.0) -> None:
-        """Leave a mode that refuses arming first (PX4: LAND, RTL, where missions end), as
+        """Leave a mode that refuses arming first (PX4: LAND, RTL, OFFBOARD), as
         a ground station does (issue 16 #6), then arm."""
         action, _ = self._plugins("arm")
         end = time.monotonic() + timeout_s
-        if self._mode in NOT_ARMABLE_MODES:
+        if self._armed:
+            return
+        if self._ardupilot:  # not MAVSDK's own choice before arming in LAND: BRAKE
+            await self._set_mode_ardupilot(apm.ARM_MODE, max(0.05, end - time.monotonic()))
+        elif self._mode in NOT_ARMABLE_MODES:
             await self.hold(timeout_s=max(0.05, end - time.monotonic()))
-        # PX4 refuses while its pre-arm checks fail after a cold boot (~4.3 s).
+        # PX4 refuses while its pre-arm checks fail after a cold boot (~4.3 s), ArduCopter
+        # for longer (FAILED, "Arm: ..." texts).
         await arm_until_accepted(
             lambda: self._call("arm", action.arm(), max(0.05, end - time.monotonic())),
-            not_yet=ARM_NOT_YET,
+            not_yet=apm.ARM_NOT_YET if self._ardupilot else ARM_NOT_YET,
             left_s=lambda: end - time.monotonic(),
             reason=lambda: self._last_text,
             sleep=asyncio.sleep,
@@ -408,7 +415,7 @@ class MavsdkAutopilot:
 
     async def takeoff(self, alt_m: float | None = None, timeout_s: float = 30.0) -> None:
         """1. set (or read) the takeoff altitude (PX4 MIS_TAKEOFF_ALT), 2. takeoff,
-        3. wait until within 0.2 m of it with the climb stopped (fails if it disarms)."""
+        3. wait until the climb is over near it, ``at_takeoff_height`` (fails if it disarms)."""
         action, _ = self._plugins("takeoff")
         end = time.monotonic() + timeout_s
         if alt_m is not None and not (math.isfinite(alt_m) and alt_m > 0):
@@ -444,6 +451,9 @@ class MavsdkAutopilot:
     async def hold(self, timeout_s: float = 5.0) -> None:
         action, _ = self._plugins("hold")
         end = time.monotonic() + timeout_s
+        if self._ardupilot:  # LOITER: MAVSDK's Hold is BRAKE, which does not arm
+            await self._set_mode_ardupilot(apm.HOLD_MODE, timeout_s)
+            return
         await self._call("hold", action.hold(), timeout_s)
         await self._confirm_mode("HOLD", min(MODE_CONFIRM_S, max(0.05, end - time.monotonic())))
 
@@ -463,8 +473,12 @@ class MavsdkAutopilot:
             "set_velocity_body", offboard.set_velocity_body(to_velocity_body_yawspeed(initial))
         )
         await asyncio.sleep(PROOF_OF_LIFE_S)
+        # PX4: OFFBOARD; ArduCopter: MAVSDK asks for GUIDED (4), where setpoints are obeyed.
+        mark = self._texts.count
         await self._call("offboard start", offboard.start(), max(0.05, end - time.monotonic()))
-        await self._confirm_mode("OFFBOARD", min(MODE_CONFIRM_S, max(0.05, end - time.monotonic())))
+        await self._confirm_mode(
+            self._offboard_mode, min(MODE_CONFIRM_S, max(0.05, end - time.monotonic())), mark
+        )
 
     async def send_velocity_body(self, cmd: BodyVelocityCommand) -> None:
         _, offboard = self._plugins("send_velocity_body")
@@ -474,8 +488,12 @@ class MavsdkAutopilot:
         )
 
     async def stop_offboard(self, timeout_s: float = 5.0) -> None:
-        """``offboard.stop()`` puts PX4 in Hold; confirm it."""
+        """``offboard.stop()`` ends MAVSDK's setpoint stream and puts PX4 in Hold (confirmed);
+        ArduCopter in BRAKE, which stops the vehicle: then LOITER, as ``hold``."""
         _, offboard = self._plugins("stop_offboard")
         end = time.monotonic() + timeout_s
         await self._call("offboard stop", offboard.stop(), timeout_s)
+        if self._ardupilot:
+            await self.hold(max(0.05, end - time.monotonic()))
+            return
         await self._confirm_mode("HOLD", min(MODE_CONFIRM_S, max(0.05, end - time.monotonic())))

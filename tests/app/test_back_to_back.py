@@ -6,8 +6,9 @@ shim (`i2s-flight sitl`, strict: pre-arm phase, moving home, ArduCopter's quiet 
 and the app are started together, as a user would, and the same take-off / hold / goto /
 yaw / forward / land mission is flown five times without restarting the shim.
 
-The mavsdk backend flies PX4 only (its module doc), so ArduPilot is flown with pymavlink.
-MAVLink instances 167-169. Marked ``flight``: about 3 minutes a case.
+Both backends fly both dialects (the mavsdk backend on ArduCopter asks for its streams
+and sets ArduCopter's modes itself: issue 16 #7). MAVLink instances 167-170. Marked
+``flight``: about 3 minutes a case.
 """
 
 from __future__ import annotations
@@ -47,7 +48,12 @@ steps:
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize(
     ("autopilot", "backend", "instance"),
-    [("px4", "mavlink", 167), ("px4", "mavsdk", 168), ("ardupilot", "mavlink", 169)],
+    [
+        ("px4", "mavlink", 167),
+        ("px4", "mavsdk", 168),
+        ("ardupilot", "mavlink", 169),
+        ("ardupilot", "mavsdk", 170),
+    ],
 )
 def test_five_missions_back_to_back_from_a_cold_start(
     tmp_path: Path, autopilot: str, backend: str, instance: int

@@ -143,7 +143,20 @@ async def test_foresight_that_never_answers_aborts_the_skill_holds_then_lands(
     foresight = "foresight:\n  backend: test-never\n  options: {timeout_s: 1.0}"
     with running_sim(155, zenoh_port=17811) as sim:
         text = mission_yaml(steps, instance=155, zenoh_port=17811, foresight=foresight)
-        flight = await fly(text, tmp_path)
+        truth: list[tuple[float, np.ndarray]] = []  # (monotonic s, the vehicle's true p)
+        done = threading.Event()
+
+        def watch() -> None:  # the flight log's clock is time.monotonic (tests/app/_flight)
+            while not done.wait(0.02):
+                truth.append((time.monotonic(), sim.vehicle.state.p_ned_m.copy()))
+
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
+        try:
+            flight = await fly(text, tmp_path)
+        finally:
+            done.set()
+            watcher.join()
         _assert_landed(sim)
 
     _assert_hold_then_land(flight)
@@ -161,9 +174,9 @@ async def test_foresight_that_never_answers_aborts_the_skill_holds_then_lands(
     waiting = [r for r in flight.setpoints() if t_imagine <= r["t_s"] <= t_fault]
     assert len(waiting) >= 15, len(waiting)  # the stream went on at 20 Hz
     assert all(is_zero(r["requested"]) and is_zero(r["sent"]) for r in waiting)
-    positions = np.array(
-        [r["p_ned_m"] for r in flight.records("telemetry") if t_imagine <= r["t_s"] <= t_fault]
-    )
+    # The vehicle itself: the reported position is the autopilot's estimate, which on the
+    # strict shim wanders by itself as a real EKF's does (sitl/estimator.py).
+    positions = np.array([p for t, p in truth if t_imagine <= t <= t_fault])
     assert len(positions) >= 3
     assert float(np.max(np.linalg.norm(positions - positions[0], axis=1))) < 0.15
 

@@ -66,6 +66,9 @@ CASES = [
     Case("mavlink", "px4", 100, "OFFBOARD", "HOLD"),
     Case("mavlink", "ardupilot", 101, "GUIDED", "LOITER"),
     Case("mavsdk", "px4", 102, "OFFBOARD", "HOLD"),
+    # MAVSDK on ArduCopter (issue 16 #7): it asks for the streams itself, and reports
+    # ArduCopter's own mode names (its Hold would be BRAKE, which does not arm).
+    Case("mavsdk", "ardupilot", 108, "GUIDED", "LOITER"),
 ]
 
 
@@ -82,6 +85,11 @@ def flight(request: pytest.FixtureRequest) -> Iterator[tuple[Case, Any]]:
         speed=SPEED,
         camera=None,
         zenoh_endpoint=None,
+        # The contract compares the backend's telemetry with the vehicle itself, so the
+        # autopilot's estimate is exact here; the strict estimator's drift is flown by
+        # tests/app/test_arrival.py and test_back_to_back.py, its reports by
+        # tests/sitl/test_estimator.py.
+        estimator=sim_mod.EstimatorNoise.none(),
     )
     with sim_mod.Simulator(cfg) as s:
         yield case, s

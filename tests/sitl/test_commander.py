@@ -113,32 +113,35 @@ def test_px4_takeoff_before_arming_waits_and_lower_altitude_is_raised() -> None:
     assert any("minimum takeoff altitude" in t for _, t in lp.cmd.status_texts)
 
 
-def test_offboard_needs_a_live_stream_and_loss_triggers_hold_in_time() -> None:
-    lp = Loop()
+def test_offboard_needs_a_live_stream_and_loss_triggers_rtl_in_time() -> None:
+    lp = Loop(RTL_RETURN_ALT=5.0)
     lp.take_off()
-    assert lp.cmd.set_mode(lp.t, NavMode.OFFBOARD, lp.st) == CommandResult.TEMPORARILY_REJECTED
-    assert "no offboard signal" in lp.cmd.status_texts[-1][1]
+    # The real PX4 v1.18: ACCEPTED, no mode change, and a text (issue 16).
+    assert lp.cmd.set_mode(lp.t, NavMode.OFFBOARD, lp.st) == CommandResult.ACCEPTED
+    assert lp.cmd.mode is NavMode.HOLD
+    assert lp.cmd.status_texts[-1][1] == "Switching to Offboard is currently not available"
     fwd = ControlTarget.velocity(np.array([1.0, 0.0, 0.0]), yaw_rate_rad_s=0.0)
     each = lp.stream(fwd)
     lp.run(0.3, each)
     assert lp.cmd.set_mode(lp.t, NavMode.OFFBOARD, lp.st) == CommandResult.ACCEPTED
     lp.run(2.0, each)
     assert lp.st.v_ned_m_s[0] == pytest.approx(1.0, abs=0.15)
-    # Stop streaming: the failsafe fires within COM_OF_LOSS_T (+ 0.5 s), to Hold (COM_OBL_RC_ACT 0).
+    # Stop streaming: the failsafe fires after COM_OF_LOSS_T (the real one: 1.04 s) and, with
+    # COM_OBL_RC_ACT 0 (Position) and no RC, PX4's fallback ends in Return.
     t_last = lp.cmd._sp.t_s if lp.cmd._sp else math.nan
     t_fs = lp.until(lambda lp: lp.cmd.mode is not NavMode.OFFBOARD, 3.0)
-    assert 1.0 <= t_fs - t_last <= 1.0 + 0.5
-    assert lp.cmd.mode is NavMode.HOLD and lp.cmd.failsafe == "offboard_loss"
-    assert "Failsafe" in lp.cmd.status_texts[-1][1]
-    lp.run(3.0)
-    assert np.linalg.norm(lp.st.v_ned_m_s) < 0.1  # stopped and holding
+    assert 1.0 <= t_fs - t_last <= 1.0 + 0.1
+    assert lp.cmd.mode is NavMode.RTL and lp.cmd.failsafe == "offboard_loss"
+    texts = [t for _, t in lp.cmd.status_texts]
+    assert "Failsafe activated" in texts[-3:]
     # The failsafe sticks: a resumed stream does not take the vehicle back to OFFBOARD by itself.
     lp.run(1.0, each)
-    assert lp.cmd.mode is NavMode.HOLD
+    assert lp.cmd.mode is NavMode.RTL
 
 
 @pytest.mark.parametrize(
-    ("action", "mode"), [(4, NavMode.LAND), (3, NavMode.RTL), (5, NavMode.HOLD), (1, NavMode.HOLD)]
+    ("action", "mode"),
+    [(4, NavMode.LAND), (3, NavMode.RTL), (5, NavMode.HOLD), (1, NavMode.RTL), (2, NavMode.RTL)],
 )
 def test_offboard_loss_action_follows_com_obl_rc_act(action: int, mode: NavMode) -> None:
     lp = Loop(COM_OBL_RC_ACT=action, RTL_RETURN_ALT=5.0, COM_OF_LOSS_T=0.5)
@@ -368,3 +371,30 @@ def test_any_command_sequence_keeps_the_loop_alive(
     assert isinstance(c.landed_state, LandedState)
     if c.crashed:
         assert not c.armed
+
+
+def test_px4_returns_to_the_users_last_armable_mode_once_disarmed() -> None:
+    """PX4's UserModeIntention: disarming goes back to the last mode the user chose that
+    allows arming; LAND, RTL, TAKEOFF and a failsafe's mode are never that mode."""
+    lp = Loop()
+    lp.take_off()  # TAKEOFF, then Hold (the take-off's end counts as chosen)
+    each = lp.stream(ControlTarget.velocity(np.zeros(3)))
+    lp.run(0.2, each)
+    assert lp.cmd.set_mode(lp.t, NavMode.OFFBOARD, lp.st) == CommandResult.ACCEPTED
+    lp.run(0.5, each)
+    assert lp.cmd.land(lp.t, lp.st) == CommandResult.ACCEPTED
+    lp.until(lambda lp: not lp.cmd.armed, 20.0)
+    assert lp.cmd.mode is NavMode.OFFBOARD and lp.cmd.user_mode is NavMode.OFFBOARD
+    assert not lp.cmd.preflight_ok(lp.t)  # no stream: it cannot arm there
+    assert lp.cmd.arm(lp.t, lp.st) == CommandResult.DENIED
+    # A failsafe's mode is not the user's: after an offboard-loss landing, OFFBOARD again.
+    lp = Loop(COM_OBL_RC_ACT=4)
+    lp.take_off()
+    each = lp.stream(ControlTarget.velocity(np.zeros(3)))
+    lp.run(0.2, each)
+    lp.cmd.set_mode(lp.t, NavMode.OFFBOARD, lp.st)
+    lp.run(0.5, each)
+    lp.until(lambda lp: lp.cmd.mode is NavMode.LAND, 3.0)
+    lp.until(lambda lp: not lp.cmd.armed, 20.0)
+    assert lp.cmd.mode is NavMode.OFFBOARD
+    assert lp.cmd.hold(lp.t, lp.st) == CommandResult.ACCEPTED and lp.cmd.preflight_ok(lp.t)

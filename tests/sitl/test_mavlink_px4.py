@@ -222,8 +222,11 @@ def test_pymavlink_flight_arm_takeoff_offboard_body_velocity_land_disarm(
     c.wait("HEARTBEAT", lambda h: c.custom_mode(h) == (4, 3), timeout_s=6.0)
     time.sleep(0.5)
     assert abs(_alt(c) - 2.5) < 0.2
-    # 3. OFFBOARD is refused without a stream, accepted with one; the next heartbeat shows it.
-    assert c.set_mode_px4(6) == MAV_RESULT_TEMPORARILY_REJECTED
+    # 3. OFFBOARD without a stream: ACCEPTED and nothing changes (the real PX4 v1.18); with
+    # one it is entered and the next heartbeat shows it.
+    assert c.set_mode_px4(6) == MAV_RESULT_ACCEPTED
+    c.said("Switching to Offboard is currently not available")
+    assert c.custom_mode(c.fresh("HEARTBEAT")) == (4, 3)
     hold = c.velocity_body(0.0, 0.0, 0.0, 0.0)
     c.start_stream(lambda: hold, 20.0)
     time.sleep(0.3)
@@ -249,7 +252,8 @@ def test_pymavlink_flight_arm_takeoff_offboard_body_velocity_land_disarm(
     dyaw = (float(c.fresh("ATTITUDE").yaw) - yaw0 + math.pi) % (2 * math.pi) - math.pi
     print(f"pymavlink: 0.5 rad/s x 2 s -> heading {dyaw:.3f} rad")
     assert 0.8 < dyaw < 1.2, f"heading turned {dyaw:.2f} rad, expected ~1.0"
-    # 6. Land; PX4 disarms COM_DISARM_LAND (2 s sim) after touchdown and goes back to Hold.
+    # 6. Land; PX4 disarms COM_DISARM_LAND (2 s sim) after touchdown and goes back to the
+    # last mode the user chose, OFFBOARD (not Hold).
     assert c.command(m.MAV_CMD_NAV_LAND) == MAV_RESULT_ACCEPTED
     c.stop_stream()
     c.wait("EXTENDED_SYS_STATE", lambda e: e.landed_state == 4, timeout_s=3.0)
@@ -259,7 +263,7 @@ def test_pymavlink_flight_arm_takeoff_offboard_body_velocity_land_disarm(
     assert back_to_hold and back_to_hold[-1].t_s - sim.commander.t_landed_s == pytest.approx(
         2.0, abs=0.05
     )
-    assert c.custom_mode(c.heartbeat()) == (4, 3)
+    assert c.custom_mode(c.heartbeat()) == (6, 0)
     assert abs(_alt(c)) < 0.05
 
 
@@ -320,7 +324,8 @@ def test_offboard_loss_failsafe_and_setpoint_rules(px4: tuple[Simulator, MavClie
     c.said("partial velocity mask 0x5d7")
     c.said("force not supported")
     assert stats["setpoints_rejected"] == n0 + 3
-    assert c.set_mode_px4(6) == MAV_RESULT_TEMPORARILY_REJECTED
+    assert c.set_mode_px4(6) == MAV_RESULT_ACCEPTED  # and stays put: no valid stream
+    assert c.custom_mode(c.fresh("HEARTBEAT")) == (4, 3)
     # A valid stream (NED velocity + yaw, frame 1, type_mask 0x9C7): OFFBOARD.
     ned = c.mod.set_position_target_local_ned_encode(
         0, 1, 1, 1, 0x9C7, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0, 0, 0.0, 0
@@ -329,10 +334,11 @@ def test_offboard_loss_failsafe_and_setpoint_rules(px4: tuple[Simulator, MavClie
     time.sleep(0.3)
     assert c.set_mode_px4(6) == MAV_RESULT_ACCEPTED
     assert c.custom_mode(c.heartbeat()) == (6, 0)
-    # Stop the stream: within COM_OF_LOSS_T + 0.5 s of sim time the mode leaves OFFBOARD (to Hold).
+    # Stop the stream: within COM_OF_LOSS_T + 0.5 s of sim time the mode leaves OFFBOARD, to
+    # Return (COM_OBL_RC_ACT 0 needs RC; with none PX4 falls back to Return).
     c.stop_stream()
     hb = c.wait("HEARTBEAT", lambda h: c.custom_mode(h) != (6, 0), timeout_s=3.0)
-    assert c.custom_mode(hb) == (4, 3)
+    assert c.custom_mode(hb) == (4, 5)
     change = sim.commander.mode_log[-1]
     assert change.reason == "failsafe: offboard loss"
     t_last = sim.commander.last_setpoint_t_s
@@ -341,6 +347,7 @@ def test_offboard_loss_failsafe_and_setpoint_rules(px4: tuple[Simulator, MavClie
         f"failsafe {change.t_s - t_last:.2f} s after the last setpoint"
     )
     assert "Failsafe" in c.said("no offboard signal for 1 s")
+    c.said("Failsafe activated")
     assert hb.system_status == 5  # MAV_STATE_CRITICAL while the failsafe holds
     # Body rates through SET_ATTITUDE_TARGET (type_mask 128) also count as a stream.
     rates = c.mod.set_attitude_target_encode(0, 1, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.3, 0.4)
