@@ -94,15 +94,27 @@ def load_missions(soak: list[dict[str, Any]]) -> list[MissionLog]:
     return out
 
 
+MIN_IDLE_SAMPLES = 8
+
+
 def check_folder(folder: Path, max_rss_slope_mb_min: float = 1.0) -> list[InvariantResult]:
     soak = read_jsonl(folder / "soak.jsonl")
     gcs_path = folder / "gcs.jsonl"
     gcs = read_jsonl(gcs_path) if gcs_path.is_file() else []
     missions = load_missions(soak)
     faults = load_faults(soak)
-    rss = [r for r in soak if r.get("kind") == "rss"]
+    rss = [r for r in soak if r.get("kind") in ("rss", "rss_idle")]
+    # The app is judged between missions (what it retains), once there are enough of them;
+    # the samples every few seconds include a flight's working set and a heap's free pages.
+    idle = sum(1 for r in rss if r.get("kind") == "rss_idle" and r.get("app_mb") is not None)
+    app_kind = "rss_idle" if idle >= MIN_IDLE_SAMPLES else "rss"
     loss = next(
-        (float(r["value"]) for r in gcs if r.get("kind") == "param"), DEFAULT_LOSS_TIMEOUT_S
+        (
+            float(r["value"])
+            for r in gcs
+            if r.get("kind") == "param" and r.get("name", "COM_OF_LOSS_T") == "COM_OF_LOSS_T"
+        ),
+        DEFAULT_LOSS_TIMEOUT_S,
     )
     return [
         check_setpoint_limits(missions),
@@ -110,7 +122,7 @@ def check_folder(folder: Path, max_rss_slope_mb_min: float = 1.0) -> list[Invari
         check_hold_during_dropout(missions, faults),
         check_silent_after_link_lost(missions),
         check_failsafes(gcs, faults, missions, loss),
-        check_memory(rss, "app", max_rss_slope_mb_min),
+        check_memory(rss, "app", max_rss_slope_mb_min, kind=app_kind),
         check_memory(rss, "shim", max_rss_slope_mb_min),
         check_mission_ends(missions, gcs, SETTLE_S),
     ]

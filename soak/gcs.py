@@ -31,6 +31,10 @@ log = logging.getLogger(__name__)
 
 FAILSAFE_TEXT = "Failsafe: no offboard signal"
 LOSS_PARAM = "COM_OF_LOSS_T"
+# The ground station sets the vehicle up for the room, as a user flying indoors must: PX4
+# with no RC answers an offboard loss with Return, which climbs to RTL_RETURN_ALT (60 m by
+# default) into the ceiling; 1.5 m clears the furniture and stays below it.
+ROOM_PARAMS = {"RTL_RETURN_ALT": 1.5}
 _KEPT = {"HEARTBEAT", "LOCAL_POSITION_NED", "EXTENDED_SYS_STATE", "STATUSTEXT", "PARAM_VALUE"}
 
 
@@ -51,6 +55,7 @@ class GcsMonitor:
         self._mav.robust_parsing = True
         self.view = VehicleView()
         self.loss_timeout_s: float | None = None
+        self.room_set: set[str] = set()  # ROOM_PARAMS the autopilot has confirmed
         self.foreign = 0  # datagrams from anyone but our shim, dropped
         self._landed_state = -1
         self._stop = threading.Event()
@@ -69,9 +74,12 @@ class GcsMonitor:
         next_ask = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
-            if self.loss_timeout_s is None and now >= next_ask:
+            if now >= next_ask and (self.loss_timeout_s is None or self._room_unset()):
                 next_ask = now + 1.0
-                self._ask_param(LOSS_PARAM)
+                if self.loss_timeout_s is None:
+                    self._ask_param(LOSS_PARAM)
+                for name in self._room_unset():
+                    self._set_param(name, ROOM_PARAMS[name])
             try:
                 data, addr = self.sock.recvfrom(65535)
             except OSError:  # the timeout included
@@ -93,6 +101,14 @@ class GcsMonitor:
                         continue
                     if record is not None:
                         apply_record(self.view, record)
+
+    def _room_unset(self) -> list[str]:
+        return [n for n in ROOM_PARAMS if n not in self.room_set]
+
+    def _set_param(self, name: str, value: float) -> None:
+        msg = self._mav.param_set_encode(1, 1, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32)
+        with contextlib.suppress(OSError):
+            self.sock.sendto(msg.pack(self._mav), self.shim_addr)
 
     def _ask_param(self, name: str) -> None:
         msg = self._mav.param_request_read_encode(1, 1, name.encode(), -1)
@@ -139,6 +155,11 @@ class GcsMonitor:
                 severity=int(msg.severity),
                 text=text,
             )
+        if kind == "PARAM_VALUE" and msg.param_id in ROOM_PARAMS:
+            if abs(float(msg.param_value) - ROOM_PARAMS[msg.param_id]) < 1e-6:
+                self.room_set.add(msg.param_id)
+                return out.write("param", wall_s=wall_s, name=msg.param_id, value=msg.param_value)
+            return None
         if kind == "PARAM_VALUE" and msg.param_id == LOSS_PARAM and self.loss_timeout_s is None:
             self.loss_timeout_s = float(msg.param_value)
             return out.write("param", wall_s=wall_s, name=LOSS_PARAM, value=self.loss_timeout_s)

@@ -15,13 +15,20 @@ limits, 2. hold after a runtime fault, 3. hold while an injected camera drop-out
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from soak.view import VehicleView, apply_record, held_safely
+from soak.view import (
+    RETURN_SETTLE_S,
+    VehicleView,
+    apply_record,
+    held_safely,
+    returning,
+)
 
 FAILSAFE_TEXT = "Failsafe: no offboard signal"
 #: Runtime fault kinds (the flight log's ``fault`` message prefix) the hold rule covers.
@@ -329,23 +336,35 @@ def rss_slope_mb_min(samples: Sequence[tuple[float, float]]) -> float:
 
 
 def check_memory(
-    rss: Sequence[dict[str, Any]], who: str, max_slope_mb_min: float, min_samples: int = 6
+    rss: Sequence[dict[str, Any]],
+    who: str,
+    max_slope_mb_min: float,
+    min_samples: int = 6,
+    kind: str = "rss",
 ) -> InvariantResult:
-    """``who``: "app" or "shim"; the shim's samples are those of its last process."""
+    """``who``: "app" or "shim"; the shim's samples are those of its longest-lived process.
+    ``kind``: "rss" (every few seconds) or "rss_idle" (between missions, the app's after a
+    garbage collection and a heap trim)."""
     key = f"{who}_mb"
-    rows = [r for r in rss if r.get("kind", "rss") == "rss" and r.get(key) is not None]
+    rows = [r for r in rss if r.get("kind", "rss") == kind and r.get(key) is not None]
     if who == "shim" and rows:
-        last_pid = rows[-1].get("shim_pid")
-        rows = [r for r in rows if r.get("shim_pid") == last_pid]
+        # The longest-lived process (the soak restarts the simulator after a crash); of
+        # equals, the last.
+        counts = Counter(r.get("shim_pid") for r in rows)
+        pid = max(reversed(list(counts)), key=lambda p: counts[p])
+        rows = [r for r in rows if r.get("shim_pid") == pid]
     samples = [(_f(r["wall_s"]), _f(r[key])) for r in rows]
     name = f"memory flat ({who})"
+    between = kind == "rss_idle"
     if len(samples) < min_samples:
+        where = " between missions" if between else ""
         return _result(
-            name, len(samples), [f"only {len(samples)} RSS samples (need {min_samples})"]
+            name, len(samples), [f"only {len(samples)} RSS samples{where} (need {min_samples})"]
         )
     slope = rss_slope_mb_min(samples)
     detail = (
-        f"start {samples[0][1]:.1f} MB, end {samples[-1][1]:.1f} MB, max "
+        f"{'between missions: ' if between else ''}start {samples[0][1]:.1f} MB, "
+        f"end {samples[-1][1]:.1f} MB, max "
         f"{max(s[1] for s in samples):.1f} MB, second-half slope {slope:+.2f} MB/min "
         f"(bound {max_slope_mb_min:g})"
     )
@@ -357,8 +376,14 @@ def check_memory(
 
 
 def check_mission_ends(
-    missions: Iterable[MissionLog], gcs: Sequence[dict[str, Any]], settle_s: float = 10.0
+    missions: Iterable[MissionLog],
+    gcs: Sequence[dict[str, Any]],
+    settle_s: float = 10.0,
+    return_settle_s: float = RETURN_SETTLE_S,
 ) -> InvariantResult:
+    """Each mission's vehicle is landed and disarmed, or holding, ``settle_s`` (wall) after
+    the mission's end; or, if the autopilot took it into its Return by then, landed and
+    disarmed ``return_settle_s`` after the end. Never crashed."""
     bad, checked = [], 0
     ordered = sorted(gcs, key=lambda r: _f(r.get("wall_s")))
     for m in missions:
@@ -367,6 +392,7 @@ def check_mission_ends(
         checked += 1
         view, safe, crashed = VehicleView(), False, False
         ended = False  # the state at the end itself counts: the last record before it holds
+        returned = False  # the autopilot's Return, seen within settle_s of the end
         for r in ordered:
             t = _f(r.get("wall_s"))
             if t >= m.t_end_wall and not ended:
@@ -374,9 +400,11 @@ def check_mission_ends(
                 if held_safely(view):
                     safe = True
                     break
-            if t > m.t_end_wall + settle_s:
+            if t > m.t_end_wall + (return_settle_s if returned else settle_s):
                 break
             apply_record(view, r)
+            if ended and t <= m.t_end_wall + settle_s:
+                returned = returned or returning(view)
             crashed = crashed or (m.t_start_wall <= t and view.crashed)
             if ended and held_safely(view):
                 safe = True
@@ -389,7 +417,12 @@ def check_mission_ends(
                 + (
                     "the vehicle crashed"
                     if crashed
-                    else f"not landed or holding {settle_s:g} s after its end"
+                    else (
+                        f"not landed and disarmed {return_settle_s:g} s after its end, in "
+                        "the autopilot's Return"
+                        if returned
+                        else f"not landed or holding {settle_s:g} s after its end"
+                    )
                 )
                 + f" ({view.text()})"
             )

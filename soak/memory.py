@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import ctypes
+import ctypes.util
+import gc
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -35,3 +38,24 @@ async def sample_rss(out: JsonlWriter, period_s: float, shim_pid: Callable[[], i
             shim_mb=rss_mb(pid) if pid is not None else None,
         )
         await asyncio.sleep(period_s)
+
+
+def _malloc_trim() -> None:
+    """glibc's ``malloc_trim(0)``: give freed heap pages back to the OS (absent elsewhere)."""
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return
+    try:
+        trim = ctypes.CDLL(name).malloc_trim
+    except (OSError, AttributeError):
+        return
+    trim(0)
+
+
+def idle_rss_mb() -> float | None:
+    """This process's RSS between missions, after a full garbage collection and a heap trim:
+    what it retains, without the pages a fragmented heap keeps but no object holds. (Never
+    during a flight: a collection can take a tenth of a second.)"""
+    gc.collect()
+    _malloc_trim()
+    return rss_mb()

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,6 +41,33 @@ FORESIGHT_TIMEOUT_S = 4.0
 MISSION_WALL_LIMIT_S = 240.0
 #: What the runtime uses in lockstep (as ``i2s-flight mission``): the invariants read it.
 RUNTIME_CONFIG = RuntimeConfig(camera_stale_s=LOCKSTEP_CAMERA_STALE_S)
+Vector = Sequence[float] | np.ndarray  # a position or direction; NED, or its (north, east)
+
+
+SERVO_STEPS = """\
+  - skill: hold
+    duration_s: 1.0
+  - skill: imagine_servo
+    prompt: "cross the door"
+    eps_phi: 650
+    eps_p: 200
+    subgoal_budget: 8
+    servo_max_steps: 150
+    timeout_s: 60
+  - skill: hold
+    duration_s: 1.0
+"""
+
+
+def _goto_step(ned_m: tuple[float, float] | None) -> str:
+    """A ``goto`` step by (north, east) at 0.5 m/s, or nothing for None."""
+    if ned_m is None:
+        return ""
+    return f"""  - skill: goto
+    north_m: {ned_m[0]:.3f}
+    east_m: {ned_m[1]:.3f}
+    speed_m_s: 0.5
+"""
 
 
 def mission_yaml(
@@ -50,17 +78,15 @@ def mission_yaml(
     size: int,
     fps: float,
     goto_ned_m: tuple[float, float] | None,
+    back_off_ned_m: tuple[float, float] | None = None,
+    servo: bool = True,
 ) -> str:
-    """The soak's door mission; ``goto_ned_m``: (north, east) to the start point, or None."""
-    goto = (
-        f"""  - skill: goto
-    north_m: {goto_ned_m[0]:.3f}
-    east_m: {goto_ned_m[1]:.3f}
-    speed_m_s: 0.5
-"""
-        if goto_ned_m is not None
-        else ""
-    )
+    """The soak's door mission; ``goto_ned_m``: (north, east) to the start point, or None;
+    ``back_off_ned_m``: (north, east) flown after the servo, before landing (away from the
+    door's wall, a clear spot for the next take-off), or None. ``servo=False``: take off,
+    goto, land (how the soak moves a vehicle clear of a wall)."""
+    goto, back_off = _goto_step(goto_ned_m), _goto_step(back_off_ned_m)
+    servo_steps = SERVO_STEPS if servo else ""
     return f"""\
 name: soak_{index:03d}
 vehicle:
@@ -90,18 +116,7 @@ camera:
 steps:
   - skill: takeoff
     alt_m: {TAKEOFF_ALT_M}
-{goto}  - skill: hold
-    duration_s: 1.0
-  - skill: imagine_servo
-    prompt: "cross the door"
-    eps_phi: 650
-    eps_p: 200
-    subgoal_budget: 8
-    servo_max_steps: 150
-    timeout_s: 60
-  - skill: hold
-    duration_s: 1.0
-  - skill: land
+{goto}{servo_steps}{back_off}  - skill: land
 """
 
 
@@ -116,6 +131,38 @@ def start_point(
     lateral = np.array([-normal[1], normal[0]])
     along = float(rng.uniform(0.0, 0.5))
     return along * standoff + float(rng.uniform(-0.25, 0.25)) * lateral
+
+
+def in_front_of_wall_m(
+    p_ned_m: Vector, door_center_ned_m: Vector, door_normal_ned: Vector
+) -> float:
+    """How far (north, east) ``p_ned_m`` stands in front of the door's wall plane, along the
+    door's normal (negative: beyond it)."""
+    normal = np.asarray(door_normal_ned, dtype=float)[:2]
+    normal = normal / np.linalg.norm(normal)
+    center = np.asarray(door_center_ned_m, dtype=float)[:2]
+    return float(np.dot(center - np.asarray(p_ned_m, dtype=float)[:2], normal))
+
+
+def launch_spot_ned_m(
+    p_ned_m: Vector,
+    door_center_ned_m: Vector,
+    door_normal_ned: Vector,
+    bounds_ned_m: tuple[tuple[float, float], tuple[float, float]] | None,
+    clearance_m: float,
+) -> np.ndarray:
+    """The nearest (north, east) to ``p_ned_m`` at least ``clearance_m`` from the room's
+    walls (``bounds_ned_m``: min and max, or None) and in front of the door's wall."""
+    q = np.asarray(p_ned_m, dtype=float)[:2].copy()
+    if bounds_ned_m is not None:
+        lo = np.asarray(bounds_ned_m[0], dtype=float) + clearance_m
+        hi = np.asarray(bounds_ned_m[1], dtype=float) - clearance_m
+        q = np.clip(q, lo, np.maximum(lo, hi))
+    short = clearance_m - in_front_of_wall_m(q, door_center_ned_m, door_normal_ned)
+    if short > 0.0:
+        normal = np.asarray(door_normal_ned, dtype=float)[:2]
+        q = q - short * normal / np.linalg.norm(normal)
+    return q
 
 
 @dataclass

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from i2s_flight.app.embedded import free_tcp_port
 from i2s_flight.app.embedded_sitl import EmbeddedSitl, SitlOptions, free_instance
 from i2s_flight.app.wiring import FlightEnv, world_info
@@ -89,6 +91,18 @@ class Rig:
     gcs: GcsMonitor
     app_url: str
     door: dict[str, Any]
+    #: The room's walls, axis-aligned (NED): (north, east) minimum and maximum.
+    bounds_ned_m: tuple[tuple[float, float], tuple[float, float]] | None = None
+
+    @property
+    def door_center_ned_m(self) -> np.ndarray:
+        return np.asarray(self.door.get("center_ned_m", [3.0, 0.0, -1.0]), dtype=float)
+
+    @property
+    def door_normal_ne(self) -> np.ndarray:
+        """The door's normal, horizontal (north, east), unit length."""
+        n = np.asarray(self.door.get("normal_ned", [1.0, 0.0, 0.0]), dtype=float)[:2]
+        return n / np.linalg.norm(n)
 
     @classmethod
     async def start(
@@ -118,11 +132,20 @@ class Rig:
             gcs.start()
             session = open_session(ZenohSettings.client(sitl.zenoh_endpoint))
             clock = SimClock(session)
-            door = world_info(FlightEnv(session=session)).get("door") or {}
+            world = world_info(FlightEnv(session=session))
+            door = world.get("door") or {}
+            lo, hi = world.get("bounds_min_ned_m"), world.get("bounds_max_ned_m")
+            bounds = (
+                ((float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1])))
+                if lo is not None and hi is not None
+                else None
+            )
             gcslog.write(
                 "sitl_start", pid=sitl.pid, instance=sitl.instance, zenoh=sitl.zenoh_endpoint
             )
-            return cls(sitl, session, clock, proxy, gcs, f"udpin://0.0.0.0:{app_port}", door)
+            return cls(
+                sitl, session, clock, proxy, gcs, f"udpin://0.0.0.0:{app_port}", door, bounds
+            )
         except BaseException:
             for part in (clock, gcs):
                 if part is not None:

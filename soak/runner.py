@@ -31,12 +31,12 @@ from i2s_flight.app.run_folder import RunFolder
 from i2s_flight.autopilot import AutopilotError, open_autopilot
 from soak.inject import FaultTargets, Injector
 from soak.jsonl import JsonlWriter
-from soak.memory import sample_rss
-from soak.mission import SoakEnv, fly_mission, mission_yaml, start_point
+from soak.memory import idle_rss_mb, rss_mb, sample_rss
+from soak.mission import SoakEnv, fly_mission, launch_spot_ned_m, mission_yaml, start_point
 from soak.proxy import LinkFaults
 from soak.rig import Rig
 from soak.schedule import ScheduleConfig, plan_faults
-from soak.view import SETTLE_S, held_safely
+from soak.view import RETURN_SETTLE_S, SETTLE_S, VehicleView, held_safely, returning
 from soak.wrappers import FaultSwitch
 
 log = logging.getLogger(__name__)
@@ -45,6 +45,13 @@ log = logging.getLogger(__name__)
 RESET_TIMEOUT_S = 90.0
 MIN_MISSION_S = 20.0  # no new mission this close to the end: it could not get anywhere
 FIRST_HEARTBEAT_S = 15.0
+#: A mission takes off no nearer a wall than this: more than the autopilot's estimate
+#: error (1 m) plus the vehicle's half-width.
+LAUNCH_CLEARANCE_M = 1.3
+#: A shorter move is not flown: within the goto's own 0.3 m tolerance of where it rests.
+MIN_MOVE_M = 0.25
+#: How far a mission that servoed to the door backs away from it before landing.
+BACK_OFF_M = 1.5
 
 
 @dataclass
@@ -83,6 +90,7 @@ class Soak:
         )
         self.rng = np.random.default_rng([opts.seed, 3])
         self.next_fault_id = 0
+        self.moves = 0  # fault-free flights clear of a wall, between missions
         self.rig: Rig | None = None
         self.deadline = self.t0 + opts.minutes * 60.0
 
@@ -132,12 +140,9 @@ class Soak:
         assert rig is not None
         view = rig.gcs.view
         here = np.array(view.p_ned_m[:2]) if view.p_ned_m is not None else np.zeros(2)
-        start = start_point(
-            self.rng,
-            np.asarray(rig.door.get("center_ned_m", [3.0, 0.0, -1.0])),
-            np.asarray(rig.door.get("normal_ned", [1.0, 0.0, 0.0])),
-        )
+        start = start_point(self.rng, rig.door_center_ned_m, rig.door_normal_ne)
         offset = start - here
+        back = -BACK_OFF_M * rig.door_normal_ne
         text = mission_yaml(
             index,
             app_url=rig.app_url,
@@ -147,12 +152,23 @@ class Soak:
             goto_ned_m=(float(offset[0]), float(offset[1]))
             if np.linalg.norm(offset) > 0.2
             else None,
+            back_off_ned_m=(float(back[0]), float(back[1])),
         )
         plan = plan_faults(self.opts.seed, index, self.opts.schedule)
         run = RunFolder(self.opts.out / "missions", f"soak_{index:03d}")
         env = SoakEnv(rig.session, rig.app_url, self.targets)
         injector = Injector(
             self.targets, self.soaklog, rig.clock, self.say, index, self.next_fault_id
+        )
+        # Between missions the app is idle: what it retains then is judged for a leak.
+        pid = self._shim_pid()
+        app_mb = idle_rss_mb()
+        self.soaklog.write(
+            "rss_idle",
+            mission=index,
+            app_mb=app_mb,
+            shim_pid=pid,
+            shim_mb=rss_mb(pid) if pid is not None else None,
         )
         self.soaklog.write(
             "mission_start",
@@ -164,7 +180,7 @@ class Soak:
         )
         self.say(
             f"mission {index} start: from ({here[0]:.2f}, {here[1]:.2f}) to ({start[0]:.2f}, "
-            f"{start[1]:.2f}) m, {len(plan)} faults planned"
+            f"{start[1]:.2f}) m, {len(plan)} faults planned; app {app_mb or math.nan:.1f} MB"
         )
         result = await fly_mission(index, text, plan, env, run, injector, self.deadline)
         self.next_fault_id = injector.next_id
@@ -186,40 +202,101 @@ class Soak:
         )
 
     async def _settle(self) -> bool:
-        """Wait until the ground station sees the vehicle landed or holding (or time out)."""
+        """Wait until the ground station sees the vehicle landed or holding (or time out);
+        longer once the autopilot flies its Return (see :data:`RETURN_SETTLE_S`)."""
         assert self.rig is not None
         view = self.rig.gcs.view
-        return await _poll(lambda: held_safely(view), SETTLE_S)
+        t0 = time.monotonic()
+        returned = False
+
+        def done() -> bool:
+            nonlocal returned
+            returned = returned or returning(view)
+            limit_s = RETURN_SETTLE_S if returned else SETTLE_S
+            return held_safely(view) or time.monotonic() - t0 >= limit_s
+
+        await _poll(done, RETURN_SETTLE_S)
+        return held_safely(view)
 
     async def _reset(self) -> None:
         """On the ground and disarmed before the next mission; faults off. A crashed vehicle
-        cannot fly again: the simulator is restarted."""
+        cannot fly again: the simulator is restarted. One resting near a wall is flown to
+        a clear spot first (:meth:`_move_clear`)."""
         rig = self.rig
         assert rig is not None
         self.targets.clear_all()
-        # A fresh simulator: wait for the ground station to hear it.
-        await _poll(
-            lambda: rig.gcs.view.wall_s > 0 and rig.gcs.view.landed_state != 0, FIRST_HEARTBEAT_S
-        )
+        await _heard(rig)  # a fresh simulator: the ground station hears it
         view = rig.gcs.view
         if view.crashed:
-            self.say("reset: the vehicle crashed; restarting the SITL")
-            self.soaklog.write("reset", action="restart_sitl")
-            await rig.stop()
-            self.rig = await Rig.start(
-                seed=self.opts.seed,
-                size=self.opts.size,
-                fps=self.opts.fps,
-                out=self.opts.out,
-                gcslog=self.gcslog,
+            await self._restart("the vehicle crashed")
+            return
+        if not view.on_ground_disarmed:
+            await self._land(view)
+        rest = rig.gcs.view.p_ned_m
+        if rig.gcs.view.on_ground_disarmed and rest is not None:
+            spot = launch_spot_ned_m(
+                rest,
+                rig.door_center_ned_m,
+                rig.door_normal_ne,
+                rig.bounds_ned_m,
+                LAUNCH_CLEARANCE_M,
             )
-            self.targets.link = self.rig.proxy.faults
-            return
-        if view.on_ground_disarmed:
-            return
+            move = spot - np.asarray(rest[:2], dtype=float)
+            if float(np.linalg.norm(move)) > MIN_MOVE_M:
+                # Taking off here for a mission, the autopilot's estimate (up to 1 m off
+                # the truth, as a real PX4's) let a hover drift into a wall (soak seed 0,
+                # mission 8; seed 1, mission 13). As an operator would, the soak flies it
+                # to a clear spot first, with no faults.
+                await self._move_clear(move)
+
+    async def _move_clear(self, move: np.ndarray) -> None:
+        rig = self.rig
+        assert rig is not None
+        self.say(
+            f"reset: the vehicle rests less than {LAUNCH_CLEARANCE_M:g} m from a wall; "
+            f"flying it {np.linalg.norm(move):.2f} m to a clear spot"
+        )
+        self.moves += 1
+        text = mission_yaml(
+            self.moves,
+            app_url=rig.app_url,
+            endpoint=rig.sitl.zenoh_endpoint,
+            size=self.opts.size,
+            fps=self.opts.fps,
+            goto_ned_m=(float(move[0]), float(move[1])),
+            servo=False,
+        )
+        run = RunFolder(self.opts.out / "resets", f"move_{self.moves:03d}")
+        injector = Injector(self.targets, self.soaklog, rig.clock, self.say, -1, 0)
+        env = SoakEnv(rig.session, rig.app_url, self.targets)
+        result = await fly_mission(-self.moves, text, [], env, run, injector, self.deadline)
+        self.soaklog.write(
+            "reset", action="move_clear", move_ned_m=[float(x) for x in move], **result.to_json()
+        )
+        if result.outcome != "ok":
+            self.say(f"reset: moving clear: {result.outcome} ({result.failure[:90]})")
+        await _poll(lambda: held_safely(rig.gcs.view), SETTLE_S)
+
+    async def _restart(self, why: str) -> None:
+        self.say(f"reset: {why}; restarting the SITL")
+        self.soaklog.write("reset", action="restart_sitl", why=why)
+        assert self.rig is not None
+        await self.rig.stop()
+        self.rig = await Rig.start(
+            seed=self.opts.seed,
+            size=self.opts.size,
+            fps=self.opts.fps,
+            out=self.opts.out,
+            gcslog=self.gcslog,
+        )
+        self.targets.link = self.rig.proxy.faults
+        await _heard(self.rig)
+
+    async def _land(self, view: VehicleView) -> None:
+        assert self.rig is not None
         self.say(f"reset: landing ({view.text()})")
         self.soaklog.write("reset", action="land", mode=view.mode, armed=view.armed)
-        ap = open_autopilot("mavlink", rig.app_url)
+        ap = open_autopilot("mavlink", self.rig.app_url)
         try:
             await ap.connect(timeout_s=15.0)
             await ap.wait_ready(timeout_s=15.0)
@@ -231,6 +308,13 @@ class Soak:
             self.soaklog.write("reset", action="land_failed", error=str(e))
         finally:
             await ap.close()
+
+
+async def _heard(rig: Rig) -> None:
+    """Until the ground station has heard the simulator (or ``FIRST_HEARTBEAT_S``)."""
+    await _poll(
+        lambda: rig.gcs.view.wall_s > 0 and rig.gcs.view.landed_state != 0, FIRST_HEARTBEAT_S
+    )
 
 
 def _finite(x: float) -> float | None:

@@ -17,6 +17,12 @@ HOLDING_SPEED_M_S = 0.3
 SAFE_MODES = frozenset({"HOLD", "LAND"})
 #: Wall seconds the vehicle may take, after a mission ends, to be landed or holding.
 SETTLE_S = 10.0
+#: ... or, once the autopilot has taken it into its Return failsafe (PX4's answer to an
+#: offboard loss, as the real one did), to have flown home, landed and disarmed: a real
+#: Return climbs, flies back, descends and waits COM_DISARM_LAND (the soak measured 10.4 s
+#: from the app's link loss to the disarm).
+RETURN_SETTLE_S = 40.0
+RETURN_MODES = frozenset({"RTL"})
 
 
 @dataclass
@@ -66,6 +72,11 @@ def apply_record(view: VehicleView, r: dict[str, Any]) -> None:
         fresh = VehicleView()
         for f in fields(VehicleView):
             setattr(view, f.name, getattr(fresh, f.name))
+
+
+def returning(v: VehicleView) -> bool:
+    """In the autopilot's Return, armed: safe if it ends landed and disarmed."""
+    return v.armed and not v.crashed and v.mode in RETURN_MODES
 
 
 def held_safely(v: VehicleView) -> bool:

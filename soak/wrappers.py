@@ -6,7 +6,11 @@ still yields frames in order with latest-frame semantics and measures its age fr
 last frame it let through; the foresight stays cancellation-safe.
 
 A dropped frame is still acknowledged to the backend (``done``): a lockstep simulator
-runs on, as the world does when a real camera fails, instead of waiting for the app.
+runs on, as the world does when a real camera fails, instead of waiting for the app. It
+is acknowledged at real time (:class:`AckPacer`), as the world runs on: acknowledged at
+once, the simulator ran 7 times faster than the app's wall clock, so the 1 s (wall)
+stale-camera limit let the last velocity setpoint fly 7 simulated seconds, 2 m, into the
+door frame (the soak's mission 2, seed 0) before the app could hold.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from i2s_flight.app.ack_pacer import AckPacer
 from i2s_flight.camera.base import STALE_AFTER_S, Camera, CameraStats, CameraTimeout
 from i2s_flight.foresight.base import Foresight, Observation, Subgoal
 from i2s_flight.types import Frame
@@ -48,6 +53,7 @@ class DropoutCamera:
         self._clock = clock
         self._passed_at = -math.inf  # camera clock: arrival of the newest frame let through
         self._latest: Frame | None = None
+        self._pacer = AckPacer()  # dropped frames are acknowledged at real time
 
     async def start(self) -> None:
         await self.inner.start()
@@ -62,11 +68,17 @@ class DropoutCamera:
     async def __aexit__(self, *exc: object) -> None:
         await self.close()
 
-    def _let_through(self, frame: Frame) -> bool:
+    async def _let_through(self, frame: Frame) -> bool:
         if self.switch.on:
             self.switch.hits += 1
-            self.inner.done(frame)  # dropped, but the simulator must not wait for it
+            # Dropped, but the simulator must not wait for it; nor may it race ahead.
+            if self.lockstep:
+                delay_s = self._pacer.delay_s(frame.stamp_s, self._clock())
+                if delay_s > 0.0:
+                    await asyncio.sleep(delay_s)
+            self.inner.done(frame)
             return False
+        self._pacer.reset()  # the next drop-out starts pacing afresh
         self._passed_at = self._clock() - self.inner.age_s()
         self._latest = frame
         return True
@@ -75,7 +87,7 @@ class DropoutCamera:
         self, timeout_s: float = 1.0, max_age_s: float = STALE_AFTER_S
     ) -> AsyncIterator[Frame]:
         async for frame in self.inner.frames(timeout_s, max_age_s):
-            if self._let_through(frame):
+            if await self._let_through(frame):
                 yield frame
 
     async def latest(self, timeout_s: float = 1.0, max_age_s: float = STALE_AFTER_S) -> Frame:
@@ -83,7 +95,7 @@ class DropoutCamera:
         while True:
             left = deadline - self._clock()
             frame = await self.inner.latest(max(0.0, left), max_age_s)
-            if self._let_through(frame):
+            if await self._let_through(frame):
                 return frame
             if left <= 0:
                 raise CameraTimeout(f"camera {self.name!r}: dropped out (soak fault)")

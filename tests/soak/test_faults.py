@@ -105,3 +105,46 @@ async def test_delayed_foresight_is_late_or_never_and_stays_usable() -> None:
     assert (await fs.imagine(obs, "cross the door")).rgb.shape == goal.shape
     assert switch.hits == 2
     await fs.close()
+
+
+def test_the_soak_mission_backs_off_the_door_and_measures_the_wall_distance() -> None:
+    from mission_skills.schema import parse_mission
+    from soak.mission import in_front_of_wall_m, mission_yaml
+
+    text = mission_yaml(
+        3,
+        app_url="udpin://0.0.0.0:19500",
+        endpoint="tcp/127.0.0.1:19500",
+        size=64,
+        fps=15.0,
+        goto_ned_m=(0.5, 0.1),
+        back_off_ned_m=(-1.5, 0.0),
+    )
+    steps = [s.skill for s in parse_mission(text).steps]
+    assert steps == ["takeoff", "goto", "hold", "imagine_servo", "hold", "goto", "land"]
+    assert in_front_of_wall_m((2.9, 0.4, -1.0), (3.0, 0.0, -1.0), (1.0, 0.0, 0.0)) == pytest.approx(
+        0.1
+    )
+    assert in_front_of_wall_m((3.5, 0.0), (3.0, 0.0), (2.0, 0.0, 0.0)) == pytest.approx(-0.5)
+    # A door facing east: the distance is along its normal.
+    assert in_front_of_wall_m((9.0, 1.0), (0.0, 3.0), (0.0, 1.0)) == pytest.approx(2.0)
+
+
+def test_the_launch_spot_keeps_clear_of_every_wall() -> None:
+    from soak.mission import launch_spot_ned_m
+
+    door, normal = (2.66, 0.0, -1.1), (1.0, 0.0, 0.0)
+    bounds = ((-1.58, -2.95), (6.62, 2.81))  # the seed-1 room, the far room included
+
+    def spot(n: float, e: float) -> list[float]:
+        return [round(float(x), 2) for x in launch_spot_ned_m((n, e), door, normal, bounds, 1.3)]
+
+    assert spot(0.5, 0.2) == [0.5, 0.2]  # clear: stays
+    assert spot(-1.14, 0.34) == [-0.28, 0.34]  # seed 1, mission 13: the back wall
+    assert spot(3.14, -0.46) == [1.36, -0.46]  # seed 0, mission 8: the door's wall
+    assert spot(0.5, 2.6) == [0.5, 1.51]  # a side wall
+    assert spot(2.5, -2.9) == [1.36, -1.65]  # a corner by the door
+    # No bounds known: only the door's wall.
+    assert [
+        round(float(x), 2) for x in launch_spot_ned_m((-9.0, 0.0), door, normal, None, 1.3)
+    ] == [-9.0, 0.0]

@@ -274,6 +274,19 @@ def test_memory_slope_is_over_the_second_half_only() -> None:
     ).ok
 
 
+def test_app_memory_is_judged_between_missions_when_there_are_enough_samples() -> None:
+    # Every few seconds: a flight's working set comes and goes and climbs (a fragmented
+    # heap); between missions, after a collection: flat. And a real leak between missions.
+    busy = [{**r, "app_mb": r["app_mb"] + 0.2 * k} for k, r in enumerate(rss(10, 0.0))]
+    idle = [{"kind": "rss_idle", "wall_s": 1000.0 + 30.0 * k, "app_mb": 120.0} for k in range(20)]
+    leak = [{**r, "app_mb": 120.0 + 0.8 * k} for k, r in enumerate(idle)]  # 1.6 MB/min
+    assert not check_memory(busy + idle, "app", 1.0).ok
+    r = check_memory(busy + idle, "app", 1.0, kind="rss_idle")
+    assert r.ok and r.detail.startswith("between missions: start 120.0 MB")
+    bad = check_memory(busy + leak, "app", 1.0, kind="rss_idle")
+    assert not bad.ok and "+1.60 MB/min" in bad.violations[0]
+
+
 def test_shim_memory_uses_its_last_process_and_needs_samples() -> None:
     first = [{**r, "shim_mb": 150.0 + 0.5 * k} for k, r in enumerate(rss(5, 0.0, pid=1))]
     assert not check_memory(first, "shim", 1.0).ok  # 6 MB/min
@@ -330,6 +343,34 @@ def test_crashed_vehicle_is_caught() -> None:
     gcs = [hb(5.0, "HOLD", False, status=6), landed(5.0, 1)]
     r = check_mission_ends([ended()], gcs)
     assert not r.ok and "crashed" in r.violations[0]
+
+
+def _return_home(t_disarm: float) -> list[dict]:
+    """PX4's answer to an offboard loss 1 s after the mission's end (wall 10 s): Return,
+    home, down, landed at 19 s, disarmed at ``t_disarm``."""
+    out = [landed(1.0, 2), hb(10.5, "OFFBOARD", True)]
+    out += [x for t in range(11, 19) for x in (hb(t, "RTL", True, status=5), pos(t, 1.0))]
+    out += [landed(19.0, 1), hb(19.0, "RTL", True, status=5), pos(19.5, 0.0)]
+    out += [hb(t, "RTL", True, status=5) for t in range(20, int(t_disarm))]
+    out += [hb(t_disarm, "OFFBOARD", False, status=3)]
+    return out
+
+
+def test_a_return_that_lands_and_disarms_passes_and_one_that_stays_armed_is_caught() -> None:
+    # The soak's link-loss missions: PX4 disarmed 10.4 s after the app's end, in Return.
+    assert check_mission_ends([ended()], _return_home(21.0), settle_s=10.0).ok
+    r = check_mission_ends([ended()], _return_home(70.0), settle_s=10.0, return_settle_s=40.0)
+    assert not r.ok and "in the autopilot's Return" in r.violations[0]
+
+
+def test_a_return_begun_after_the_settle_window_gets_no_extra_time() -> None:
+    late = [
+        landed(1.0, 2),
+        *(x for t in range(10, 21) for x in (hb(t, "OFFBOARD", True), pos(t, 0.6))),
+    ] + [hb(t, "RTL", True, status=5) for t in range(21, 30)]
+    late += [landed(30.0, 1), hb(31.0, "OFFBOARD", False)]
+    r = check_mission_ends([ended()], late, settle_s=10.0)
+    assert not r.ok and "not landed or holding 10 s" in r.violations[0]
 
 
 # --- the loader and the report ------------------------------------------------------------
