@@ -14,11 +14,18 @@ robot knows them (the drone's autopilot does; the arm gives none):
 ``obs.previous`` is the frame ``depth_baseline_steps`` frames back (a controller attribute,
 default 1: the last frame): more baseline, more parallax against the flow's noise.
 No simulator state is used: only what a real drone's autopilot reports.
+
+The camera's motion between frames is the attitude's rotation and the *velocity* estimate
+integrated over the frames' stamps, not the difference of two reported positions: a real
+EKF's position moves by its corrections (a GPS bias wandering at ~0.1 m/s, issue 16), as
+fast as the servo flies, while its velocity stays smooth; depth from that motion would be
+noise.
 """
 
 from __future__ import annotations
 
 import inspect
+import math
 from collections import deque
 from typing import Any
 
@@ -53,6 +60,8 @@ class ServoInputs:
         self.R_level_body_goal = R_level_body_goal
         self.R_body_cam = np.asarray(rt.servo_dof().T_body_cam, dtype=np.float64)[:3, :3]
         baseline = int(getattr(controller, "depth_baseline_steps", 1))
+        self._odo_p_ned_m: np.ndarray | None = None  # the body's dead-reckoned position
+        self._odo_stamp_s = float("nan")
         self._past: deque[tuple[Frame, np.ndarray | None]] = deque(maxlen=max(1, baseline))
 
     def step(self, frame: Frame) -> tuple[Frame | None, dict[str, Any]]:
@@ -61,7 +70,7 @@ class ServoInputs:
         rt = self.rt
         kw: dict[str, Any] = {}
         previous, T_prev = self._past[0] if self._past else (None, None)
-        T_cur = rt.camera_pose() if self.accepts - {"R_level_body"} else None
+        T_cur = self._odometry_pose(frame) if self.accepts - {"R_level_body"} else None
         if "R_level_body" in self.accepts:
             R_lb = rt.servo_attitude()
             kw["R_level_body"] = R_lb
@@ -78,3 +87,32 @@ class ServoInputs:
             kw["q_now"] = rt.servo_velocity()
         self._past.append((frame, T_cur))
         return previous, kw
+
+    def _odometry_pose(self, frame: Frame) -> np.ndarray | None:
+        """T_ned_cam with the autopilot's attitude and a position dead-reckoned from its
+        velocity since this subgoal's first frame; None without a pose or a velocity."""
+        T_rep = self.rt.camera_pose()
+        if T_rep is None:
+            return None
+        T_body_cam = np.asarray(self.rt.servo_dof().T_body_cam, dtype=np.float64)
+        T_ned_body = T_rep @ np.linalg.inv(T_body_cam)
+        q = self.rt.servo_velocity()
+        stamp_s = float(frame.stamp_s)
+        if self._odo_p_ned_m is None or q is None or not np.all(np.isfinite(q[:3])):
+            self._odo_p_ned_m = T_ned_body[:3, 3].copy()  # (re)start from the reported one
+        else:
+            R = T_ned_body[:3, :3]
+            c, s = R[0, 0], R[1, 0]
+            n = math.hypot(c, s) or 1.0
+            c, s = c / n, s / n  # the body's yaw: the level frame of servo_velocity
+            v_level = np.asarray(q[:3], dtype=np.float64)
+            v_ned = np.array(
+                [c * v_level[0] - s * v_level[1], s * v_level[0] + c * v_level[1], v_level[2]]
+            )
+            dt = stamp_s - self._odo_stamp_s
+            if math.isfinite(dt) and dt > 0.0:
+                self._odo_p_ned_m = self._odo_p_ned_m + v_ned * dt
+        self._odo_stamp_s = stamp_s
+        T = T_ned_body.copy()
+        T[:3, 3] = self._odo_p_ned_m
+        return T @ T_body_cam

@@ -244,11 +244,14 @@ def train_foresight(
     except (TrainError, DatasetError, ModelFolderError) as e:
         typer.echo(f"train-foresight: {e}", err=True)
         raise typer.Exit(2) from None
+    if report.process != 0:
+        return  # under `accelerate launch`, the main process reports
     losses = report.losses()
     last = f", last loss {losses[-1]:.4f}" if losses else ""
+    procs = f" x {report.processes} processes" if report.processes > 1 else ""
     typer.echo(
         f"{out}: {report.step} steps ({report.vae_step} VAE steps), {report.stopped}, "
-        f"{report.seconds:.0f} s on {report.device} (mixed precision: {report.precision}){last}; "
+        f"{report.seconds:.0f} s on {report.device}{procs} (mixed precision: {report.precision}){last}; "
         f"model: {report.model_dir}"
     )
 

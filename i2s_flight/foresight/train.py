@@ -154,7 +154,8 @@ class _Trainer(_TrainerSteps):
                         ).latent_dist.parameters
                     dist = DiagonalGaussianDistribution(moments.float())
                     samples.append(dist.sample(generator=gen))
-            std = float(torch.cat(samples).std())
+            # One number for every process (each drew it alike; the mean keeps them equal).
+            std = float(self.shard.mean(torch.cat(samples).std()))
             scaling = 1.0 / max(std, 1e-6)
             vae.register_to_config(scaling_factor=scaling)
             self._record(
@@ -251,7 +252,7 @@ class _Trainer(_TrainerSteps):
         step = self.step if phase == "unet" else self.vae_step
         root = self.out / CHECKPOINTS
         final = root / checkpoint_name(phase, step)
-        if (final / STATE_FILE).is_file():
+        if not self.shard.is_main or (final / STATE_FILE).is_file():
             return final
         tmp = root / f".partial-{final.name}-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
@@ -309,7 +310,8 @@ class _Trainer(_TrainerSteps):
             if (order.get(r.get("phase", ""), 2), int(r.get("step", 0))) <= here
         ]
         text = "".join(json.dumps(r) + "\n" for r in kept)
-        _write_atomic_bytes(self.out / LOSS_JSONL, text.encode("utf-8"))
+        if self.shard.is_main:
+            _write_atomic_bytes(self.out / LOSS_JSONL, text.encode("utf-8"))
 
     # ------------------------------------------------------------ the run
 
@@ -324,24 +326,34 @@ class _Trainer(_TrainerSteps):
                 f"{str(self.out)!r} holds a training run already (checkpoints or {LOSS_JSONL}); "
                 "pass resume=True (--resume) to go on, or another out folder"
             )
-        if cfg.resume and ckpt is None:
+        main = self.shard.is_main
+        if cfg.resume and ckpt is None and main:
             log.info("no checkpoint in %s: starting afresh", self.out)
             (self.out / LOSS_JSONL).unlink(missing_ok=True)
+        # Several processes: each has judged the folder before the main one writes to it.
+        self.shard.wait()
         if self.device.type == "cuda":
             torch.backends.cuda.matmul.allow_tf32 = True
             torch.backends.cudnn.allow_tf32 = True
         # 2. Data, model, optimisers (and their saved state).
         self._open_data()
+        # Several processes share each batch: refuse one that does not divide, now.
+        self.shard.rows(cfg.batch_size, "batch_size")
+        self.shard.rows(self.vae_batch, "the VAE batch size")
         self._build_model(ckpt)
         self._make_optimizers()
         if ckpt is not None:
             self._restore(ckpt)
-            log.info("resuming from %s (vae step %d, unet step %d)", ckpt, self.vae_step, self.step)
-        (self.out / CONFIG_JSON).write_text(
-            json.dumps(cfg.to_json(), indent=1) + "\n", encoding="utf-8"
-        )
+            if main:
+                log.info(
+                    "resuming from %s (vae step %d, unet step %d)", ckpt, self.vae_step, self.step
+                )
+        if main:
+            (self.out / CONFIG_JSON).write_text(
+                json.dumps(cfg.to_json(), indent=1) + "\n", encoding="utf-8"
+            )
         stopped = "done"
-        with _Progress(cfg.progress) as bar:
+        with _Progress(cfg.progress and main) as bar:
             # 3. VAE phase (models from scratch).
             if not self.vae_calibrated and self.vae_step < self.vae_steps:
                 self.pipe.vae.requires_grad_(True)
@@ -387,7 +399,8 @@ class _Trainer(_TrainerSteps):
                     self._check_loss(rec)
                     self._record(rec)
                     bar.advance(rec)
-                    if cfg.validate_every and self.step % cfg.validate_every == 0 and self.val_rows:
+                    validate = cfg.validate_every and self.step % cfg.validate_every == 0
+                    if validate and self.val_rows and main:
                         self._record(self._validate())
                     if cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0:
                         self._save_checkpoint()
@@ -397,7 +410,13 @@ class _Trainer(_TrainerSteps):
                 validated = any(
                     r["phase"] == "validation" and r["step"] == self.step for r in self.history
                 )
-                if cfg.validate_every and self.val_rows and self.step > 0 and not validated:
+                if (
+                    cfg.validate_every
+                    and self.val_rows
+                    and self.step > 0
+                    and not validated
+                    and main
+                ):
                     self._record(self._validate())
         # 5. The last checkpoint (to resume or extend) and the final model.
         self._save_checkpoint()
@@ -414,17 +433,20 @@ class _Trainer(_TrainerSteps):
             "vae_steps": self.vae_step,
             "image_size": cfg.image_size,
             "aux_views": list(self.aux_names),
+            "processes": self.shard.world,
             "last_loss": next(
                 (r["loss"] for r in reversed(read_loss_log(self.out)) if r.get("phase") == "unet"),
                 None,
             ),
         }
         self.pipe.i2s_info = replace(info, extra=extra)
-        tmp = self.out / f".partial-model-{os.getpid()}"
-        shutil.rmtree(tmp, ignore_errors=True)
-        _save(self.pipe, tmp)
-        shutil.rmtree(model_dir, ignore_errors=True)
-        os.replace(tmp, model_dir)
+        if main:
+            tmp = self.out / f".partial-model-{os.getpid()}"
+            shutil.rmtree(tmp, ignore_errors=True)
+            _save(self.pipe, tmp)
+            shutil.rmtree(model_dir, ignore_errors=True)
+            os.replace(tmp, model_dir)
+        self.shard.wait()  # the model is there when any process returns
         return TrainReport(
             out=self.out,
             model_dir=model_dir,
@@ -436,6 +458,8 @@ class _Trainer(_TrainerSteps):
             resumed_from=ckpt,
             precision=self.precision,
             device=str(self.device),
+            process=self.shard.rank,
+            processes=self.shard.world,
         )
 
 

@@ -185,6 +185,8 @@ class TrainReport:
     resumed_from: Path | None = None
     precision: str = "no"
     device: str = "cpu"
+    process: int = 0  # this process's index under `accelerate launch` (0: the main one)
+    processes: int = 1
 
     def losses(self, phase: str = "unet") -> list[float]:
         return [r["loss"] for r in self.history if r.get("phase") == phase and "loss" in r]

@@ -34,6 +34,7 @@ from i2s_flight.foresight.train_config import (
     TrainConfig,
     TrainError,
 )
+from i2s_flight.foresight.train_dist import open_shard, shard_device
 from i2s_flight.foresight.train_io import (
     _no_library_progress_bars,
     _seed_for,
@@ -53,7 +54,10 @@ class _TrainerSteps:
     def __init__(self, cfg: TrainConfig) -> None:
         self.cfg = cfg
         self.out = Path(cfg.out)
-        self.device = torch.device(resolve_device(cfg.device))
+        # Under `accelerate launch` with several processes: this one's slice of every batch
+        # (i2s_flight.foresight.train_dist).
+        self.shard = open_shard(cfg.device)
+        self.device = torch.device(shard_device(self.shard, cfg.device, resolve_device(cfg.device)))
         self.precision = resolve_mixed_precision(cfg.mixed_precision, str(self.device))
         self.amp_dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(self.precision)
         self.vae_steps = cfg.resolved_vae_steps
@@ -249,10 +253,16 @@ class _TrainerSteps:
         from diffusers.models.autoencoders.vae import DiagonalGaussianDistribution
 
         pipe, q = self.pipe, self.cfg.conditioning_dropout
+        # Every draw is made at the whole batch's shape and this process keeps its slice
+        # (all of it with one process), so N processes see what one would.
         b = len(rows)
+        mine = self.shard.rows(b, "batch_size")
+        rows = rows[mine]
+        bm = len(rows)
         # 1. Target latents: a VAE sample of the target frame, scaled.
         target = DiagonalGaussianDistribution(self._latent_params([r.target_path for r in rows]))
-        latents = target.sample(generator=gen) * pipe.vae.config.scaling_factor
+        eps = self._draw(torch.randn, (b, *target.mean.shape[1:]), gen)[mine]
+        latents = (target.mean + target.std * eps) * pipe.vae.config.scaling_factor
         # 2. Condition: [main, aux_1..aux_N] latents, the mode, unscaled.
         views = [
             [r.input_path for r in rows],
@@ -262,17 +272,17 @@ class _TrainerSteps:
             [DiagonalGaussianDistribution(self._latent_params(v)).mode() for v in views], dim=1
         )
         # 3. Noise at t ~ U{0..T-1}.
-        noise = torch.randn(latents.shape, generator=gen, device=self.device)
+        noise = self._draw(torch.randn, (b, *latents.shape[1:]), gen)[mine]
         n_t = int(self.noise_scheduler.config.num_train_timesteps)
-        t = torch.randint(0, n_t, (b,), generator=gen, device=self.device)
+        t = torch.randint(0, n_t, (b,), generator=gen, device=self.device)[mine]
         noisy = self.noise_scheduler.add_noise(latents, noise, t)
         # 4. Conditioning dropout: r < 2q drops the prompt, q <= r < 3q the image condition.
-        r = torch.rand(b, generator=gen, device=self.device)
+        r = torch.rand(b, generator=gen, device=self.device)[mine]
         embeds = torch.stack([self.prompt_embeds[row.prompt] for row in rows])
-        drop_text = (r < 2 * q).view(b, 1, 1)
+        drop_text = (r < 2 * q).view(bm, 1, 1)
         embeds = torch.where(drop_text, self.empty_embeds.unsqueeze(0), embeds)
         keep_image = 1.0 - ((r >= q) & (r < 3 * q)).float()
-        cond = cond * keep_image.view(b, 1, 1, 1)
+        cond = cond * keep_image.view(bm, 1, 1, 1)
         # 5. Predict the noise (or velocity).
         with self._autocast():
             pred = pipe.unet(
@@ -290,7 +300,9 @@ class _TrainerSteps:
         return F.mse_loss(pred.float(), goal.float())
 
     def _vae_loss(self, paths: Sequence[str], gen: torch.Generator) -> torch.Tensor:
-        x = _to_tensor([self._load(p) for p in paths], self.device)
+        b = len(paths)
+        mine = self.shard.rows(b, "the VAE batch size")
+        x = _to_tensor([self._load(p) for p in paths[mine]], self.device)
         from diffusers.models.autoencoders.vae import DiagonalGaussianDistribution
 
         vae = self.pipe.vae
@@ -298,11 +310,18 @@ class _TrainerSteps:
             moments = vae.encode(x).latent_dist.parameters
         # The KL sums over every latent element: in float32 (float16 overflows at 256 px).
         posterior = DiagonalGaussianDistribution(moments.float())
+        # The sample's noise drawn for the whole batch, this process's slice kept.
+        eps = self._draw(torch.randn, (b, *posterior.mean.shape[1:]), gen)[mine]
         with self._autocast():
-            recon = vae.decode(posterior.sample(generator=gen), return_dict=False)[0]
+            recon = vae.decode(posterior.mean + posterior.std * eps, return_dict=False)[0]
         rec = F.l1_loss(recon.float(), x)
         kl = posterior.kl().mean() / float(x[0].numel())
         return rec + self.cfg.kl_weight * kl
+
+    def _draw(self, fn: Any, shape: tuple[int, ...], gen: torch.Generator) -> torch.Tensor:
+        # As diffusers' randn_tensor draws with one generator: float32 on this device.
+        out: torch.Tensor = fn(shape, generator=gen, device=self.device, dtype=torch.float32)
+        return out
 
     # ------------------------------------------------------------ steps
 
@@ -323,6 +342,10 @@ class _TrainerSteps:
             loss = micro_loss(m, self._generator(phase, m))
             self.scaler.scale(loss / accum).backward()
             total += loss.detach()
+        # Several processes: one mean of the (still scaled) gradients, so every process
+        # unscales, clips and steps the same numbers.
+        self.shard.average_gradients(params)
+        total = self.shard.mean(total)
         self.scaler.unscale_(opt)
         grad_norm = (
             torch.nn.utils.clip_grad_norm_(params, self.cfg.max_grad_norm)
@@ -357,6 +380,8 @@ class _TrainerSteps:
 
     def _record(self, rec: dict[str, Any]) -> None:
         self.history.append(rec)
+        if not self.shard.is_main:
+            return
         with open(self.out / LOSS_JSONL, "a", encoding="utf-8") as f:
             f.write(json.dumps(rec) + "\n")
 
@@ -373,4 +398,5 @@ class _TrainerSteps:
 
     def _out_of_time(self, started: float) -> bool:
         m = self.cfg.max_minutes
-        return m is not None and time.perf_counter() - started >= 60.0 * m
+        # Decided together: a process that stopped alone would leave the others waiting.
+        return self.shard.any(m is not None and time.perf_counter() - started >= 60.0 * m)

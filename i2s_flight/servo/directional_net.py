@@ -223,6 +223,18 @@ class DirectionalNet:
         g["b1"][...] = gz1.sum(axis=0)
 
 
+def exact_minimiser(loss: QuadraticLoss) -> np.ndarray:
+    """The quadratic's minimiser ``G a = b / h``, kept in the network's action box
+    ``|a_i| <= 1`` along its own direction (a clip per axis would turn it): what the
+    network's training converges to (RTVS ``selection="lsq"``)."""
+    try:
+        a = np.linalg.lstsq(loss.G, loss.b / loss.h, rcond=None)[0]
+    except np.linalg.LinAlgError:
+        a = np.zeros(loss.b.shape[0])
+    a = np.where(np.isfinite(a), a, 0.0)
+    return np.asarray(a / max(1.0, float(np.max(np.abs(a))) if a.size else 1.0))
+
+
 class Adam:
     """``torch.optim.Adam`` on one flat parameter vector (no weight decay, no amsgrad)."""
 

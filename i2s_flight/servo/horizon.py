@@ -44,3 +44,14 @@ def carry_on(
     b2 = b - k * Ga
     c2 = max(c - 2.0 * k * float(a @ b) + k * k * float(a @ Ga), 0.0)
     return b2, c2, max((T - beta) / dt_s, 1e-3)
+
+
+def move_suppression(
+    G: np.ndarray, b: np.ndarray, c: float, h: float, w: np.ndarray, a_prev: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """MPC's move suppression on the quadratic ``h^2 a^T G a - 2 h a^T b + c``: adds
+    ``sum_i w_i (a_i - a_prev_i)^2`` (the change from the last action, weighted per DoF)
+    and returns the new ``(G, b, c)``, a quadratic in ``a`` again."""
+    w = np.asarray(w, dtype=np.float64)
+    a_prev = np.asarray(a_prev, dtype=np.float64)
+    return G + np.diag(w) / (h * h), b + w * a_prev / h, c + float(w @ (a_prev * a_prev))

@@ -41,6 +41,13 @@ def photometric_error(a_rgb: np.ndarray, b_rgb: np.ndarray) -> float:
     return float(cv2.norm(a, b, cv2.NORM_L2SQR) / (a.shape[0] * a.shape[1]))
 
 
+def fast_photometric_error(a_rgb: np.ndarray, b_rgb: np.ndarray) -> float:
+    """:func:`photometric_error` (sum of squared differences over
+    pixels and channels / (H W)) for two checked uint8 images of one size, by OpenCV's exact
+    double-precision L2 norm: ~0.01 ms at 256x256 instead of ~1 ms."""
+    return float(cv2.norm(a_rgb, b_rgb, cv2.NORM_L2SQR)) / (a_rgb.shape[0] * a_rgb.shape[1])
+
+
 def gradients_at(grey: np.ndarray, grid: SampleGrid) -> tuple[np.ndarray, np.ndarray]:
     """(dI/du, dI/dv) at the grid points, per pixel, with ViSP's 7-tap derivative filter."""
     g = np.asarray(grey, dtype=np.float64)

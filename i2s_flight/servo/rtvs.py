@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import time
 
-import cv2
 import numpy as np
 
 from i2s_flight.flow.base import FLOW_ESTIMATORS, FlowEstimator
@@ -62,13 +61,16 @@ from i2s_flight.servo.directional_net import (
     Adam,
     DirectionalNet,
     QuadraticLoss,
+    exact_minimiser,
 )
 from i2s_flight.servo.directional_net import blas_threads as limit_blas_threads
 from i2s_flight.servo.dof import DofSpec
-from i2s_flight.servo.horizon import carry_on
+from i2s_flight.servo.horizon import carry_on, move_suppression
 from i2s_flight.servo.interaction import SampleGrid, interaction_matrix
+from i2s_flight.servo.photometric import fast_photometric_error
 from i2s_flight.servo.pipeline import ServoPipeline
 from i2s_flight.servo.prealign import PhaseAlignedFlow
+from i2s_flight.servo.rtvs_options import check_rtvs_options
 
 # Upstream (RTVS-Integrated-PyBullet) values.
 RTVS_LR = 0.005
@@ -79,13 +81,6 @@ RTVS_INIT_SIGMA = 0.5
 RTVS_DROPOUT = 0.6
 RTVS_ADAPTIVE_PE = 3000.0
 RTVS_ADAPTIVE_HORIZON = 6.0
-
-
-def fast_photometric_error(a_rgb: np.ndarray, b_rgb: np.ndarray) -> float:
-    """:func:`~i2s_flight.servo.photometric.photometric_error` (sum of squared differences over
-    pixels and channels / (H W)) for two checked uint8 images of one size, by OpenCV's exact
-    double-precision L2 norm: ~0.01 ms at 256x256 instead of ~1 ms."""
-    return float(cv2.norm(a_rgb, b_rgb, cv2.NORM_L2SQR)) / (a_rgb.shape[0] * a_rgb.shape[1])
 
 
 class RTVS:
@@ -115,7 +110,10 @@ class RTVS:
     frames back the caller takes ``obs.previous`` from for the depth (a hint to the skill);
     ``selection``: the action is the best of a fresh batch of draws ("best", upstream) or the
     network at the mean of its input distribution ("mean": no draw, so no chatter between
-    successive draws).
+    successive draws) or the exact minimiser the network approximates ("lsq", a departure:
+    :func:`exact_minimiser`; docs/servo.md measures it); ``delta_weight`` w > 0 adds MPC's
+    move suppression ``w |q - q_prev|^2`` (per (m/s)^2, (rad/s)^2 of change from the last
+    command, against 1 for not moving) to the loss [0: off, as upstream].
 
     Extra, optional inputs of :meth:`step` (from the autopilot attitude; keyword-only, so the
     ``Controller`` protocol still holds): ``R_prev_cur`` de-rotates the depth flow by the
@@ -166,43 +164,15 @@ class RTVS:
         level_error: bool = True,
         depth_baseline_steps: int = 1,
         selection: str = "best",
+        delta_weight: float = 0.0,
     ) -> None:
-        def positive(name: str, x: float | None, allow_none: bool = False) -> None:
-            if x is None and allow_none:
-                return
-            if x is None or not (np.isfinite(x) and x > 0):
-                raise ValueError(f"RTVS.{name}: expected finite and > 0, got {x}")
-
-        positive("horizon", horizon)
-        positive("adaptive_pe", adaptive_pe)
-        positive("adaptive_horizon_value", adaptive_horizon_value)
-        positive("dt_s", dt_s)
-        positive("init_sigma", init_sigma)
-        positive("elite_min_sigma", elite_min_sigma)
-        positive("max_speed_m_s", max_speed_m_s, allow_none=True)
-        positive("max_rate_rad_s", max_rate_rad_s, allow_none=True)
-        positive("depth_median_m", depth_median_m, allow_none=True)
-        positive("vehicle_tau_s", vehicle_tau_s, allow_none=True)
-        if int(depth_baseline_steps) != depth_baseline_steps or depth_baseline_steps < 1:
-            raise ValueError(
-                f"RTVS.depth_baseline_steps: expected an integer >= 1, got {depth_baseline_steps}"
-            )
+        check_rtvs_options(dict(locals()))  # every option's range, one message each
         self.vehicle_tau_s = None if vehicle_tau_s is None else float(vehicle_tau_s)
         self.level_error = bool(level_error)
         self.depth_baseline_steps = int(depth_baseline_steps)
-        if selection not in ("best", "mean"):
-            raise ValueError(f"RTVS.selection: expected 'best' or 'mean', got {selection!r}")
         self.selection = selection
-        if not np.isfinite(init_mu):
-            raise ValueError(f"RTVS.init_mu: expected finite, got {init_mu}")
-        if int(iterations) != iterations or iterations < 0:
-            raise ValueError(f"RTVS.iterations: expected an integer >= 0, got {iterations}")
-        if int(n_samples) != n_samples or n_samples < 1:
-            raise ValueError(f"RTVS.n_samples: expected an integer >= 1, got {n_samples}")
-        if int(elite) != elite or not 0 <= elite <= n_samples:
-            raise ValueError(f"RTVS.elite: expected an integer in [0, n_samples], got {elite}")
-        if int(stride) != stride or stride < 1:
-            raise ValueError(f"RTVS.stride: expected an integer >= 1, got {stride}")
+        self.delta_weight = float(delta_weight)
+        self.q_prev: np.ndarray | None = None
         if isinstance(dof, str):
             if dof == "camera6":
                 dof = DofSpec.camera6()
@@ -225,20 +195,9 @@ class RTVS:
         self.init_mu, self.init_sigma = float(init_mu), float(init_sigma)
         self.elite, self.elite_min_sigma = int(elite), float(elite_min_sigma)
         self.max_speed_m_s, self.max_rate_rad_s = max_speed_m_s, max_rate_rad_s
-        if action_range is not None:
-            if len(action_range) != 2:
-                raise ValueError(f"RTVS.action_range: expected (m/s, rad/s), got {action_range}")
-            positive("action_range[0]", action_range[0])
-            positive("action_range[1]", action_range[1])
         self.action_range = action_range
-        if not (np.isfinite(damping) and damping >= 0):
-            raise ValueError(f"RTVS.damping: expected finite and >= 0, got {damping}")
         self.damping = float(damping)
         self.normalise_loss = bool(normalise_loss)
-        if blas_threads is not None and (int(blas_threads) != blas_threads or blas_threads < 1):
-            raise ValueError(
-                f"RTVS.blas_threads: expected None or an integer >= 1, got {blas_threads}"
-            )
         self.blas_threads = blas_threads
         self.dt_s, self.stride, self.depth_median_m = float(dt_s), stride, depth_median_m
         # Flow, depth proxy and grid come from the shared pipeline (used piece by piece, so
@@ -273,6 +232,7 @@ class RTVS:
         self.mu = np.full(NOISE_DIM, self.init_mu)
         self.sigma = np.full(NOISE_DIM, self.init_sigma)
         self.n_steps = 0
+        self.q_prev = None
         reset_depth = getattr(self.pipeline.depth, "reset", None)
         if callable(reset_depth):
             reset_depth()
@@ -372,6 +332,10 @@ class RTVS:
 
     def optimise(self, loss: QuadraticLoss) -> tuple[np.ndarray, dict[str, float]]:
         """Adam steps on the network, then the best of a fresh batch: (action a (n,), info)."""
+        if self.selection == "lsq":
+            value_a = exact_minimiser(loss)
+            value = float(loss(value_a[None, :])[0])
+            return value_a, {"loss_best": value, "loss_best_sample": value, "loss_mean": value}
         S = self.n_samples
         train_rng = self.rng if self.dropout > 0 else None
         if not np.all(np.isfinite(self.net.theta)):  # never fly on a broken network: renew it
@@ -458,6 +422,9 @@ class RTVS:
             # vehicle still moving otherwise divides by ~0 and the network's weights blow up
             scale = max(c_px2, c, 1e-4 * grid.n)
             G, b, c = G / scale, b / scale, c / scale
+        if self.delta_weight > 0 and self.q_prev is not None:
+            k = self.motion_scale() / self.dt_s  # q = k a
+            G, b, c = move_suppression(G, b, c, H, self.delta_weight * k * k, self.q_prev / k)
         loss = QuadraticLoss(G, b, c, H)
         t_inter = time.perf_counter() - t
 
@@ -475,6 +442,7 @@ class RTVS:
             if rate > self.max_rate_rad_s:
                 q = q * (self.max_rate_rad_s / rate)
         self.n_steps += 1
+        self.q_prev = q.copy()
         try:  # diagnostics: the loss of the exact minimiser (what the network approximates)
             a_lsq = np.linalg.solve(G, b) / H
             loss_lsq = float(loss(a_lsq[None, :])[0])

@@ -21,7 +21,7 @@ description: >-
 # the flight controller's USB port: serial:///dev/ttyACM0:921600 (or the companion's UART).
 vehicle:
   connection: sitl
-  autopilot: mavlink            # mavlink (pymavlink; PX4 and ArduPilot) or mavsdk (PX4)
+  autopilot: mavlink            # mavlink (pymavlink) or mavsdk; both fly PX4 and ArduPilot
   connect_timeout_s: 30
 
 # The subgoal generator: the shipped learned editor (models/door_cross, trained on a CPU;

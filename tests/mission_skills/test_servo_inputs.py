@@ -17,7 +17,8 @@ K = Intrinsics.from_fov(32, 32, 90.0)
 
 
 class _Drone:
-    """What ServoInputs reads of a RobotRuntime: a drone pitched 3 deg, flying north."""
+    """What ServoInputs reads of a RobotRuntime: a drone pitched 3 deg, flying north at
+    1 cm/s (the frames are 1 s apart)."""
 
     T_body_cam = CameraMount().T_body_cam
 
@@ -38,7 +39,7 @@ class _Drone:
         return T @ self.T_body_cam
 
     def servo_velocity(self) -> np.ndarray:
-        return np.array([0.3, 0.0, 0.0, 0.0])
+        return np.array([0.01, 0.0, 0.0, 0.0])
 
 
 def _frame(i: int) -> Frame:
@@ -68,7 +69,7 @@ def test_rtvs_gets_tilt_motion_and_velocity_with_its_depth_baseline() -> None:
     # the level goal seen from a camera pitched 3 deg: a 3 deg rotation to take out
     R = kw0["R_cur_goal"]
     assert abs(np.degrees(np.arccos((np.trace(R) - 1) / 2)) - 3.0) < 1e-6
-    assert np.allclose(kw0["q_now"], [0.3, 0, 0, 0])
+    assert np.allclose(kw0["q_now"], [0.01, 0, 0, 0])
     # from the fourth frame on, obs.previous is three frames back
     assert [p.index if p is not None else None for p, _ in seen] == [None, 0, 0, 0, 1]
     prev4, kw4 = seen[4]
@@ -77,6 +78,20 @@ def test_rtvs_gets_tilt_motion_and_velocity_with_its_depth_baseline() -> None:
     c = kw4["c_prev_in_cur_m"]
     assert abs(np.linalg.norm(c) - 0.03) < 1e-9
     assert c[2] < -0.029
+
+
+def test_the_camera_motion_comes_from_the_velocity_not_the_estimates_corrections() -> None:
+    """A real EKF's position jumps with its corrections (the strict shim's wanders at about
+    0.1 m/s); the depth baseline must be the motion the velocity says, 1 cm a frame here."""
+    drone = _Drone()
+    rtvs = CONTROLLERS.create("rtvs", dof="multirotor4", depth_baseline_steps=1)
+    inputs = ServoInputs(rtvs, drone, np.eye(3))  # type: ignore[arg-type]
+    seen = []
+    for i in range(3):
+        drone.p_ned_m = np.array([0.01 * i, 0.2 * i, 0.0])  # + a 20 cm/frame sideways jump
+        seen.append(inputs.step(_frame(i)))
+    c = seen[2][1]["c_prev_in_cur_m"]
+    assert abs(np.linalg.norm(c) - 0.01) < 1e-9, c
 
 
 def test_a_controller_without_extras_gets_none() -> None:
