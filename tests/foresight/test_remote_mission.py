@@ -86,6 +86,10 @@ def _is_zero(cmd: dict[str, Any]) -> bool:
     return max(abs(v) for v in cmd["v_level_frd_m_s"]) < 1e-9 and abs(cmd["yaw_rate_rad_s"]) < 1e-9
 
 
+def _speed(cmd: dict[str, Any]) -> float:
+    return float(np.linalg.norm(cmd["v_level_frd_m_s"]))
+
+
 def _goal_png(tmp: Path) -> Path:
     path = tmp / "goal.png"
     rgb = np.random.default_rng(0).integers(0, 256, (SIZE, SIZE, 3), dtype=np.uint8)
@@ -177,14 +181,19 @@ def test_service_killed_mid_mission_times_out_holds_then_lands(tmp_path: Path) -
     )  # the remote's or the skill's deadline
     assert len([r for r in records if r["kind"] == "subgoal"]) == 1
     # While the second subgoal was awaited the vehicle held: every setpoint from the last
-    # servo step to the fault asks for zero velocity, and (once the governor's deceleration
-    # ramp is over) zero is what was sent.
+    # servo step to the fault asks for zero velocity, and what was sent is the governor's
+    # deceleration ramp: slew-limited steps that never speed up, ending at zero before the
+    # fault. (Judged by the ramp itself, not a fixed time: how fast the last servo steps
+    # were, and so how long the ramp lasts, depends on the machine's float results.)
     t_last_servo = max(r["t_s"] for r in records if r["kind"] == "servo")
     t_fault = min(r["t_s"] for r in faults if "foresight" in r["message"])
     waiting = [r for r in records if r["kind"] == "setpoint" and t_last_servo < r["t_s"] <= t_fault]
     assert len(waiting) > 10, "setpoints must keep streaming while the foresight is awaited"
+    trace = [(r["t_s"], _speed(r["sent"]), r["reasons"]) for r in waiting]
     for r in waiting:
         assert _is_zero(r["requested"]), r
-        if r["t_s"] > t_last_servo + 1.0:
-            assert _is_zero(r["sent"]), r
+        assert _is_zero(r["sent"]) or "slew" in r["reasons"], trace
+    speeds = [speed for _, speed, _ in trace]
+    assert all(b <= a + 1e-12 for a, b in zip(speeds, speeds[1:])), trace
+    assert speeds[-1] == 0.0, trace
     _landed_safely(summary)
