@@ -46,6 +46,9 @@ from mission_skills.skill import SKILLS, ArmSurface, SkillContext, SkillResult
 DEFAULT_FORESIGHT_TIMEOUT_S = 30.0
 #: Consecutive controller failures (exceptions, NaN) tolerated before the skill aborts.
 MAX_CONTROLLER_FAULTS = 5
+#: The longest the wait for a subgoal holds back one frame's acknowledgement (so that the
+#: loop still checks for faults and deadlines a few times a second).
+_PACE_MAX_S = 0.25
 
 
 class ImagineServo(_Step):
@@ -150,6 +153,13 @@ class ImagineServoSkill:
                 try:
                     f = await rt.next_frame(last, timeout_s=0.1)
                     last = f.index
+                    # A lockstep sim steps on at each acknowledgement: acknowledging at once
+                    # ran it 8x the wall clock (measured) while the subgoal was awaited, so the
+                    # wall-clock setpoint stream and its deceleration ramp were stretched
+                    # over that much sim time. No faster than the wall, as unread frames.
+                    ahead_s = (rt.now() - start_t) - (time.monotonic() - start_wall)
+                    if ahead_s > 0.0:
+                        await asyncio.sleep(min(ahead_s, _PACE_MAX_S))
                     rt.frame_done(f)
                 except TimeoutError:
                     await asyncio.sleep(0)

@@ -196,4 +196,8 @@ def test_service_killed_mid_mission_times_out_holds_then_lands(tmp_path: Path) -
     speeds = [speed for _, speed, _ in trace]
     assert all(b <= a + 1e-12 for a, b in zip(speeds, speeds[1:])), trace
     assert speeds[-1] == 0.0, trace
+    # The lockstep sim ran no faster than the wall while the subgoal was awaited: the
+    # remote's 4 s (wall) request timeout came after about 4 s of sim time. (Acknowledging
+    # each frame at once ran it 8x: the skill's 20 s sim deadline came first, 2.4 s in.)
+    assert t_fault - t_last_servo < 8.0, (t_last_servo, t_fault)
     _landed_safely(summary)
