@@ -11,6 +11,7 @@ Zenoh TCP ports 17630-17649 (the SITL's own are picked free by the embedded SITL
 
 from __future__ import annotations
 
+import itertools
 import json
 import threading
 from pathlib import Path
@@ -194,7 +195,7 @@ def test_service_killed_mid_mission_times_out_holds_then_lands(tmp_path: Path) -
         assert _is_zero(r["requested"]), r
         assert _is_zero(r["sent"]) or "slew" in r["reasons"], trace
     speeds = [speed for _, speed, _ in trace]
-    assert all(b <= a + 1e-12 for a, b in zip(speeds, speeds[1:])), trace
+    assert all(b <= a + 1e-12 for a, b in itertools.pairwise(speeds)), trace
     assert speeds[-1] == 0.0, trace
     # The lockstep sim ran no faster than the wall while the subgoal was awaited: the
     # remote's 4 s (wall) request timeout came after about 4 s of sim time. (Acknowledging
