@@ -20,6 +20,7 @@ import pytest
 
 from i2s_flight.app.arm_runtime import ArmRuntime, ArmRuntimeConfig
 from i2s_flight.app.flightlog import FlightLog, read_log
+from i2s_flight.app.fly_arm import _wait_state as wait_state
 from i2s_flight.app.runtime import Aborted, LinkLost
 from i2s_flight.camera.base import CAMERAS, CameraTimeout
 from i2s_flight.robot.arm_link import ArmLink
@@ -51,6 +52,9 @@ async def _run(
     await wrist.start()
     rt = ArmRuntime(link, wrist, LIM, flightlog=flightlog, lockstep=lockstep, config=config)
     try:
+        # As the app does (fly_arm waits for the first state before it runs): on a cold
+        # machine the agent's first state can take longer than the 3 s link-lost limit.
+        await wait_state(link, 20.0)
         await asyncio.wait_for(rt.run(main), 30.0)
     finally:
         await wrist.close()
