@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -89,10 +90,7 @@ async def test_height_stays_true_while_px4_moves_its_home(backend: str, instance
     with _sim(instance, "px4", prearm_s=0.5) as sim:
         ap = open_autopilot(backend, sim.ports.api_url)
         try:
-            await ap.connect(timeout_s=10.0)
-            await ap.wait_ready(timeout_s=15.0)
-            await ap.arm(timeout_s=10.0)
-            await ap.takeoff(2.0, timeout_s=30.0)
+            await _airborne(ap, 2.0)
             errors, t0_sim_s, t0 = [], sim.t_s, time.monotonic()
             # 14 s of sim time in PX4's Hold after the take-off (counted in sim time: a
             # loaded machine runs the shim slower than SPEED)
@@ -133,6 +131,14 @@ async def test_ardupilot_flies_a_second_mission_after_landing_in_land(
     assert modes.count("LAND") == 2, modes
 
 
+async def _airborne(ap: Any, height_m: float) -> None:
+    """Connect, wait until ready, arm (through the short pre-arm phase) and take off."""
+    await ap.connect(timeout_s=10.0)
+    await ap.wait_ready(timeout_s=15.0)
+    await ap.arm(timeout_s=10.0)
+    await ap.takeoff(height_m, timeout_s=30.0)
+
+
 def _lose_setpoints(sim: Simulator) -> None:
     """From now on the shim never receives an offboard setpoint (a link that drops them,
     a wrong target id): what PX4 sees when nothing streams."""
@@ -152,10 +158,7 @@ async def test_an_accepted_offboard_is_not_offboard_until_the_heartbeat_says_so(
     with _sim(instance, "px4", prearm_s=0.5) as sim:
         ap = open_autopilot(backend, sim.ports.api_url)
         try:
-            await ap.connect(timeout_s=10.0)
-            await ap.wait_ready(timeout_s=15.0)
-            await ap.arm(timeout_s=10.0)
-            await ap.takeoff(2.5, timeout_s=30.0)
+            await _airborne(ap, 2.5)
             await wait_for_state(ap.telemetry, lambda t: t.mode == "HOLD", what="Hold", timeout_s=5)
             _lose_setpoints(sim)
             with pytest.raises(StateTimeout) as err:
@@ -183,10 +186,7 @@ async def test_after_a_failsafe_landing_from_offboard_the_next_arm_leaves_offboa
         sim.params.set("RTL_RETURN_ALT", 2.5)
         ap = open_autopilot(backend, sim.ports.api_url)
         try:
-            await ap.connect(timeout_s=10.0)
-            await ap.wait_ready(timeout_s=15.0)
-            await ap.arm(timeout_s=10.0)
-            await ap.takeoff(2.5, timeout_s=30.0)
+            await _airborne(ap, 2.5)
             await ap.start_offboard(BodyVelocityCommand.hold(0.0), timeout_s=5.0)
             _lose_setpoints(sim)
             await wait_for_state(
