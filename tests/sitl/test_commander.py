@@ -81,6 +81,14 @@ class Loop:
         self.until(lambda lp: lp.cmd.mode is NavMode.HOLD, 10.0)
         self.run(1.0)
 
+    def take_off_streaming(self) -> Callable[[Loop], None]:
+        """Take off and stream zero-velocity setpoints for 0.2 s, ready to enter OFFBOARD;
+        returns the stream to keep running."""
+        self.take_off()
+        each = self.stream(ControlTarget.velocity(np.zeros(3)))
+        self.run(0.2, each)
+        return each
+
 
 def test_px4_takeoff_climbs_at_tko_speed_to_mis_takeoff_alt_then_holds() -> None:
     lp = Loop()
@@ -145,9 +153,7 @@ def test_offboard_needs_a_live_stream_and_loss_triggers_rtl_in_time() -> None:
 )
 def test_offboard_loss_action_follows_com_obl_rc_act(action: int, mode: NavMode) -> None:
     lp = Loop(COM_OBL_RC_ACT=action, RTL_RETURN_ALT=5.0, COM_OF_LOSS_T=0.5)
-    lp.take_off()
-    each = lp.stream(ControlTarget.velocity(np.zeros(3)))
-    lp.run(0.2, each)
+    each = lp.take_off_streaming()
     assert lp.cmd.set_mode(lp.t, NavMode.OFFBOARD, lp.st) == CommandResult.ACCEPTED
     lp.run(1.0, each)
     t_last = lp.t
@@ -158,9 +164,7 @@ def test_offboard_loss_action_follows_com_obl_rc_act(action: int, mode: NavMode)
 
 def test_offboard_loss_disarm_action_cuts_the_motors() -> None:
     lp = Loop(COM_OBL_RC_ACT=7)
-    lp.take_off()
-    each = lp.stream(ControlTarget.velocity(np.zeros(3)))
-    lp.run(0.2, each)
+    each = lp.take_off_streaming()
     lp.cmd.set_mode(lp.t, NavMode.OFFBOARD, lp.st)
     lp.run(0.5, each)
     lp.until(lambda lp: not lp.cmd.armed, 2.0)
@@ -377,9 +381,7 @@ def test_px4_returns_to_the_users_last_armable_mode_once_disarmed() -> None:
     """PX4's UserModeIntention: disarming goes back to the last mode the user chose that
     allows arming; LAND, RTL, TAKEOFF and a failsafe's mode are never that mode."""
     lp = Loop()
-    lp.take_off()  # TAKEOFF, then Hold (the take-off's end counts as chosen)
-    each = lp.stream(ControlTarget.velocity(np.zeros(3)))
-    lp.run(0.2, each)
+    each = lp.take_off_streaming()  # TAKEOFF, then Hold (the take-off's end counts as chosen)
     assert lp.cmd.set_mode(lp.t, NavMode.OFFBOARD, lp.st) == CommandResult.ACCEPTED
     lp.run(0.5, each)
     assert lp.cmd.land(lp.t, lp.st) == CommandResult.ACCEPTED
@@ -389,9 +391,7 @@ def test_px4_returns_to_the_users_last_armable_mode_once_disarmed() -> None:
     assert lp.cmd.arm(lp.t, lp.st) == CommandResult.DENIED
     # A failsafe's mode is not the user's: after an offboard-loss landing, OFFBOARD again.
     lp = Loop(COM_OBL_RC_ACT=4)
-    lp.take_off()
-    each = lp.stream(ControlTarget.velocity(np.zeros(3)))
-    lp.run(0.2, each)
+    each = lp.take_off_streaming()
     lp.cmd.set_mode(lp.t, NavMode.OFFBOARD, lp.st)
     lp.run(0.5, each)
     lp.until(lambda lp: lp.cmd.mode is NavMode.LAND, 3.0)
