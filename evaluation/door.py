@@ -95,6 +95,10 @@ def method_mission(
     if m.skill is not None:
         i = servo[0]
         steps[i] = {"skill": m.skill, **m.skill_options}
+        # align takes the foresight's last steps: a policy with its own skill has none
+        data["steps"] = steps = [
+            s for s in steps if not (isinstance(s, dict) and s.get("skill") == "align")
+        ]
     else:
         options = dict(m.foresight_options)
         old = data.get("foresight") or {}

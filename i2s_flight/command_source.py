@@ -30,6 +30,7 @@ class CommandSource(str, Enum):
     GOTO = "goto"
     YAW = "yaw"
     FORWARD = "forward"
+    ALIGN = "align"
     SERVO = "servo"
     GRASP = "grasp"
 

@@ -11,11 +11,11 @@ from typing import Annotated, Any, Union
 
 from pydantic import Field
 
-from mission_skills import basic, grasp, imagine_servo, pose_diffusion
+from mission_skills import align, basic, grasp, imagine_servo, pose_diffusion
 from mission_skills.schema_base import _Step
 from mission_skills.skill import SKILLS
 
-MODULES = (basic, imagine_servo, pose_diffusion, grasp)
+MODULES = (basic, imagine_servo, align, pose_diffusion, grasp)
 """The order skills are listed in (errors: "known skills: ..."), whatever the order in
 which their modules happened to be imported."""
 

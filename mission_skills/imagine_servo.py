@@ -51,6 +51,75 @@ MAX_CONTROLLER_FAULTS = 5
 _PACE_MAX_S = 0.25
 
 
+async def imagine_holding(
+    ctx: SkillContext, frame: Frame, prompt: str, deadline_s: float
+) -> tuple[Subgoal, int]:
+    """Imagine while holding; keep acknowledging frames so a lockstep sim runs on.
+    Returns the subgoal and the index of the last frame handled (servoing starts after
+    it: each frame is handled once)."""
+    assert ctx.foresight is not None
+    rt = ctx.robot
+    rt.hold("skill_hold")
+    own_pose = rt.pose_base_cam() if isinstance(rt, ArmSurface) else rt.camera_pose()
+    observation = Observation(frame, rt.aux_frames(), own_pose)
+    # Owned here: cancelled and awaited in the finally below, whatever way this ends.
+    task = asyncio.create_task(ctx.foresight.imagine(observation, prompt), name="imagine")
+    if rt.frame_clocked:
+        try:
+            return await _imagine_frozen(ctx, task, frame), frame.index
+        finally:
+            task.cancel()  # a no-op once it has finished
+            await asyncio.gather(task, return_exceptions=True)
+    timeout_s = min(ctx.foresight_timeout_s, max(0.0, deadline_s - rt.now()))
+    start_wall, start_t = time.monotonic(), rt.now()
+    last = frame.index
+    rt.frame_done(frame)
+    try:
+        while not task.done():
+            rt.check()
+            # Both clocks: sim time may run faster or slower than the wall.
+            if rt.now() - start_t > timeout_s and time.monotonic() - start_wall > min(
+                timeout_s, 1.0
+            ):
+                raise ForesightTimeout(
+                    f"foresight {ctx.foresight.name!r}: no subgoal within {timeout_s:.1f} s"
+                )
+            rt.hold("skill_hold")
+            try:
+                f = await rt.next_frame(last, timeout_s=0.1)
+                last = f.index
+                # A lockstep sim steps on at each acknowledgement: acknowledging at once
+                # ran it 8x the wall clock (measured) while the subgoal was awaited, so the
+                # wall-clock setpoint stream and its deceleration ramp were stretched
+                # over that much sim time. No faster than the wall, as unread frames.
+                ahead_s = (rt.now() - start_t) - (time.monotonic() - start_wall)
+                if ahead_s > 0.0:
+                    await asyncio.sleep(min(ahead_s, _PACE_MAX_S))
+                rt.frame_done(f)
+            except TimeoutError:
+                await asyncio.sleep(0)
+        return task.result(), last
+    finally:
+        task.cancel()  # a no-op once it has finished; a failure is retrieved either way
+        await asyncio.gather(task, return_exceptions=True)
+
+
+async def _imagine_frozen(
+    ctx: SkillContext, task: asyncio.Future[Subgoal], frame: Frame
+) -> Subgoal:
+    """On a frame clock the simulator waits while the subgoal is imagined (it takes no
+    sim time, so a slow machine flies the same flight); only the wall timeout holds."""
+    assert ctx.foresight is not None
+    timeout_s = ctx.foresight_timeout_s
+    try:
+        return await asyncio.wait_for(task, timeout_s)
+    except TimeoutError:
+        raise ForesightTimeout(
+            f"foresight {ctx.foresight.name!r}: no subgoal within {timeout_s:.1f} s "
+            f"(wall) for frame {frame.index}"
+        ) from None
+
+
 class ImagineServo(_Step):
     """The paper's Algorithm 1: imagine a subgoal, servo to it, repeat until the foresight
     "has arrived" (two successive subgoals closer than ``eps_p``) or the budget is spent."""
@@ -114,75 +183,6 @@ class ImagineServoSkill:
             **self.step.controller_options,
         )
 
-    async def _imagine(
-        self, ctx: SkillContext, frame: Frame, deadline_s: float
-    ) -> tuple[Subgoal, int]:
-        """Imagine while holding; keep acknowledging frames so a lockstep sim runs on.
-        Returns the subgoal and the index of the last frame handled (servoing starts after
-        it: each frame is handled once)."""
-        assert ctx.foresight is not None
-        rt = ctx.robot
-        rt.hold("skill_hold")
-        own_pose = rt.pose_base_cam() if isinstance(rt, ArmSurface) else rt.camera_pose()
-        observation = Observation(frame, rt.aux_frames(), own_pose)
-        # Owned here: cancelled and awaited in the finally below, whatever way this ends.
-        task = asyncio.create_task(
-            ctx.foresight.imagine(observation, self.step.prompt), name="imagine"
-        )
-        if rt.frame_clocked:
-            try:
-                return await self._imagine_frozen(ctx, task, frame), frame.index
-            finally:
-                task.cancel()  # a no-op once it has finished
-                await asyncio.gather(task, return_exceptions=True)
-        timeout_s = min(ctx.foresight_timeout_s, max(0.0, deadline_s - rt.now()))
-        start_wall, start_t = time.monotonic(), rt.now()
-        last = frame.index
-        rt.frame_done(frame)
-        try:
-            while not task.done():
-                rt.check()
-                # Both clocks: sim time may run faster or slower than the wall.
-                if rt.now() - start_t > timeout_s and time.monotonic() - start_wall > min(
-                    timeout_s, 1.0
-                ):
-                    raise ForesightTimeout(
-                        f"foresight {ctx.foresight.name!r}: no subgoal within {timeout_s:.1f} s"
-                    )
-                rt.hold("skill_hold")
-                try:
-                    f = await rt.next_frame(last, timeout_s=0.1)
-                    last = f.index
-                    # A lockstep sim steps on at each acknowledgement: acknowledging at once
-                    # ran it 8x the wall clock (measured) while the subgoal was awaited, so the
-                    # wall-clock setpoint stream and its deceleration ramp were stretched
-                    # over that much sim time. No faster than the wall, as unread frames.
-                    ahead_s = (rt.now() - start_t) - (time.monotonic() - start_wall)
-                    if ahead_s > 0.0:
-                        await asyncio.sleep(min(ahead_s, _PACE_MAX_S))
-                    rt.frame_done(f)
-                except TimeoutError:
-                    await asyncio.sleep(0)
-            return task.result(), last
-        finally:
-            task.cancel()  # a no-op once it has finished; a failure is retrieved either way
-            await asyncio.gather(task, return_exceptions=True)
-
-    async def _imagine_frozen(
-        self, ctx: SkillContext, task: asyncio.Future[Subgoal], frame: Frame
-    ) -> Subgoal:
-        """On a frame clock the simulator waits while the subgoal is imagined (it takes no
-        sim time, so a slow machine flies the same flight); only the wall timeout holds."""
-        assert ctx.foresight is not None
-        timeout_s = ctx.foresight_timeout_s
-        try:
-            return await asyncio.wait_for(task, timeout_s)
-        except TimeoutError:
-            raise ForesightTimeout(
-                f"foresight {ctx.foresight.name!r}: no subgoal within {timeout_s:.1f} s "
-                f"(wall) for frame {frame.index}"
-            ) from None
-
     async def run(self, ctx: SkillContext) -> SkillResult:
         if ctx.foresight is None:
             return SkillResult(
@@ -214,7 +214,7 @@ class ImagineServoSkill:
                     status="imagining",
                 )
                 try:
-                    subgoal, last_index = await self._imagine(ctx, frame, deadline)
+                    subgoal, last_index = await imagine_holding(ctx, frame, st.prompt, deadline)
                 except ForesightError as e:
                     rt.hold("skill_hold")
                     raise rt.fault("foresight", str(e)) from e

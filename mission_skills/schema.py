@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING, Annotated, ClassVar, TypeAlias
 from pydantic import Field, ValidationError, model_validator
 
 from i2s_flight.safety import SafetyLimits
+from mission_skills.align import Align
 from mission_skills.basic import Forward, Goto, Hold, Land, Rtl, Takeoff, Yaw
 from mission_skills.catalog import step_models, step_union
 from mission_skills.imagine_servo import ImagineServo
@@ -91,6 +92,7 @@ __all__ = [
     "MISSION_KINDS",
     "SIM_WORLDS",
     "SKILLS",
+    "Align",
     "AnyMission",
     "ArmMission",
     "CameraConfig",
@@ -191,13 +193,13 @@ class Mission(_MissionBase):
                         f"must lie in the altitude band the governor allows, [{lo:g}, {hi:g}] m "
                         f"(safety min_alt_m/max_alt_m minus fence_margin_m), got {step.alt_m!r}",
                     )
-            if isinstance(step, Goto | Forward) and step.speed_m_s > lim.max_speed_xy_m_s:
+            if isinstance(step, Goto | Forward | Align) and step.speed_m_s > lim.max_speed_xy_m_s:
                 yield (
                     (*at, "speed_m_s"),
                     f"exceeds safety.max_speed_xy_m_s ({lim.max_speed_xy_m_s:g}), "
                     f"got {step.speed_m_s!r}",
                 )
-            if isinstance(step, Yaw):
+            if isinstance(step, Yaw | Align):
                 max_deg_s = math.degrees(lim.max_yaw_rate_rad_s)
                 if step.rate_deg_s > max_deg_s + 1e-9:
                     yield (
@@ -205,7 +207,7 @@ class Mission(_MissionBase):
                         f"exceeds safety.max_yaw_rate_rad_s ({lim.max_yaw_rate_rad_s:g} rad/s = "
                         f"{max_deg_s:.1f} deg/s), got {step.rate_deg_s!r}",
                     )
-            if isinstance(step, ImagineServo) and self.foresight is None:
+            if isinstance(step, ImagineServo | Align) and self.foresight is None:
                 yield at, "needs a 'foresight:' section (backend: ..., options: ...) in the mission"
         if airborne:
             last = len(self.steps) - 1

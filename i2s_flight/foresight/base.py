@@ -33,6 +33,7 @@ This module is core: it imports no Zenoh, simulator, MAVLink or torch.
 from __future__ import annotations
 
 import asyncio
+import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -83,7 +84,8 @@ class Subgoal:
 
     ``rgb``: HxWx3 uint8, the size of the observation; ``stamp_s``: the stamp of the
     observation it was imagined from (the camera's clock); ``source``: the backend name;
-    ``info``: backend details for the log (steps, latency_s, waypoint, ...);
+    ``info``: backend details for the log (steps, latency_s, waypoint, ...); backends that
+    know the camera move the subgoal stands for put it there too (:func:`subgoal_motion`);
     ``pose_true``: privileged, where the view was rendered (oracle only).
     """
 
@@ -141,6 +143,36 @@ def subgoal_difference(a: Subgoal | np.ndarray, b: Subgoal | np.ndarray) -> floa
         raise ValueError(f"subgoal_difference: images differ in size, {ra.shape} and {rb.shape}")
     d = ra.astype(np.float64) - rb.astype(np.float64)
     return float(np.einsum("ijk,ijk->", d, d) / (ra.shape[0] * ra.shape[1]))
+
+
+#: The ``Subgoal.info`` keys of the camera move a subgoal stands for: ``t_m`` (right, down,
+#: forward in the observation's camera frame, metres) and ``dyaw_deg`` (heading change,
+#: positive turning right). The warp editor predicts them; the oracle knows them.
+MOTION_KEYS = ("t_m", "dyaw_deg")
+
+
+@dataclass(frozen=True)
+class SubgoalMotion:
+    """The camera move from the observation to where the foresight's step ends."""
+
+    t_cam_m: np.ndarray  # (3,) right, down, forward in the observation's camera frame
+    dyaw_rad: float  # positive: turning right
+
+
+def subgoal_motion(subgoal: Subgoal) -> SubgoalMotion | None:
+    """The move in ``subgoal.info`` (:data:`MOTION_KEYS`), or None where the backend gives
+    none (InstructPix2Pix paints pixels and knows no motion) or it is not finite."""
+    t, dyaw = subgoal.info.get("t_m"), subgoal.info.get("dyaw_deg")
+    if t is None or dyaw is None:
+        return None
+    try:
+        t_cam_m = np.asarray(t, dtype=np.float64).reshape(3)
+        dyaw_rad = math.radians(float(dyaw))
+    except (TypeError, ValueError):
+        return None
+    if not (np.all(np.isfinite(t_cam_m)) and math.isfinite(dyaw_rad)):
+        return None
+    return SubgoalMotion(t_cam_m, dyaw_rad)
 
 
 def check_subgoal(name: str, subgoal: object, observation: Observation) -> Subgoal:

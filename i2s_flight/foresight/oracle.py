@@ -378,6 +378,12 @@ class OracleForesight:
             self._views[k] = view
         self._last_index = k
         final = k == len(path) - 1
+        T_cur = _T_from_pose(pose)
+        T_rel = np.linalg.solve(T_cur, path.waypoints[k])  # the waypoint in this camera
+        dyaw = wrap_angle(
+            camera_heading_elevation(path.waypoints[k][:3, :3])[0]
+            - camera_heading_elevation(T_cur[:3, :3])[0]
+        )
         subgoal = Subgoal(
             rgb=view.rgb,
             stamp_s=observation.frame.stamp_s,
@@ -388,6 +394,9 @@ class OracleForesight:
                 "waypoint": k,
                 "waypoints": len(path),
                 "final": final,
+                # The move to the waypoint, as the warp editor predicts it (base.MOTION_KEYS).
+                "t_m": [round(float(v), 4) for v in T_rel[:3, 3]],
+                "dyaw_deg": round(math.degrees(dyaw), 2),
                 "progress_m": path.progress_m(pose.p_m),
                 "path_length_m": path.length_m,
                 "latency_s": time.perf_counter() - t0,

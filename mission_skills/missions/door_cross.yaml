@@ -4,7 +4,7 @@
 #
 # Copy this file to write your own mission. The whole file is validated before anything is
 # sent to the vehicle; an error names file:line, the field and the value, e.g.
-#   door_cross.yaml:108: steps[3].forward.speed_m_s: must be > 0, got -1.0
+#   door_cross.yaml:117: steps[4].forward.speed_m_s: must be > 0, got -1.0
 # Unknown fields are errors, so a typo never silently falls back to a default.
 #
 # Units are in the names: _m metres, _m_s metres per second, _deg degrees, _s seconds.
@@ -101,11 +101,20 @@ steps:
       selection: mean           # the network at its input's mean, not the best of fresh draws
     timeout_s: 320              # the whole step; on timeout the mission holds, then lands
 
-  # 4. The hard-coded skill: fly straight through the door. 2 m clears the frame and the
+  # 4. The last steps: in front of the door the servo stops 0.3-0.6 m beside its axis at
+  #    times (a warped view of the door wall moves alike for a slide and a turn). Look,
+  #    take the step the foresight says is left (its predicted camera move) by the
+  #    autopilot's velocity, look again; done when that step is below 0.08 m sideways and
+  #    3 deg. Foresights that paint pixels (ip2p, final-image) give no move: skipped.
+  - skill: align
+    prompt: "cross the door"
+    max_moves: 3
+
+  # 5. The hard-coded skill: fly straight through the door. 2 m clears the frame and the
   #    drone's own length; 0.5 m/s is slow enough to stop if something goes wrong.
   - skill: forward
     distance_m: 2.0
     speed_m_s: 0.5
 
-  # 5. Land on the other side and wait until the autopilot reports landed.
+  # 6. Land on the other side and wait until the autopilot reports landed.
   - skill: land

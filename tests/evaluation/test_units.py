@@ -71,6 +71,27 @@ def test_method_mission_swaps_foresight_and_controller() -> None:
         method_mission({"steps": [{"skill": "land"}]}, m, None)
 
 
+def test_a_method_with_its_own_skill_flies_no_align_step(tmp_path: Path) -> None:
+    """align takes the foresight's last steps; a policy that replaces imagine_servo
+    (pose-diffusion) must not be helped by the mission's foresight after it."""
+    base = {
+        "foresight": {"backend": "warp", "options": {}},
+        "steps": [
+            {"skill": "takeoff"},
+            {"skill": "imagine_servo", "prompt": "cross the door"},
+            {"skill": "align", "prompt": "cross the door"},
+            {"skill": "forward", "distance_m": 2.0, "speed_m_s": 0.5},
+        ],
+    }
+    (tmp_path / "p").mkdir()
+    (policy,) = parse_methods(f"pose-diffusion:{tmp_path / 'p'}")
+    skills = [s["skill"] for s in method_mission(base, policy, None)["steps"]]
+    assert skills == ["takeoff", "pose_diffusion", "forward"]
+    (oracle,) = parse_methods("oracle")
+    skills = [s["skill"] for s in method_mission(base, oracle, None)["steps"]]
+    assert skills == ["takeoff", "imagine_servo", "align", "forward"]
+
+
 def test_a_warp_model_is_flown_with_the_shipped_missions_warp_options(tmp_path: Path) -> None:
     """Regression: ``warp:DIR`` replaced the mission's foresight options by the model folder
     alone, so the eval flew full steps while the shipped mission flies half steps."""

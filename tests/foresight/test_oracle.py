@@ -18,6 +18,7 @@ from i2s_flight.foresight import (
     imagine_checked,
     subgoal_difference,
 )
+from i2s_flight.foresight.base import subgoal_motion
 from i2s_flight.foresight.oracle import DoorGeometry, OracleForesight, camera_rotation, expert_path
 from i2s_flight.frames import CameraMount, make_transform, quat_to_matrix
 from i2s_flight.types import Frame, Pose
@@ -139,6 +140,22 @@ async def test_the_first_subgoal_is_a_step_along_the_path(sim, oracle) -> None:
     pe_start = subgoal_difference(start.rgb, further.rgb)
     pe_first = subgoal_difference(first.rgb, further.rgb)
     assert pe_first < pe_start, (pe_first, pe_start)
+
+
+async def test_the_subgoal_says_the_camera_move_to_its_view(sim, oracle) -> None:
+    """``subgoal_motion``: the move from the observation's true camera to the view's, in
+    the observation camera's frame (what the align skill flies), as the warp editor says it."""
+    start = await _start_view(oracle, _hover_start(yaw_rad=math.radians(20.0)))
+    sub = await oracle.imagine(Observation(start), PROMPT)
+    motion = subgoal_motion(sub)
+    assert motion is not None
+    T_rel = np.linalg.inv(_T(start.pose_true)) @ _T(sub.pose_true)
+    np.testing.assert_allclose(motion.t_cam_m, T_rel[:3, 3], atol=1e-3)
+    assert motion.t_cam_m[2] > 0.2  # forward, towards the door
+    # Heading: the path turns the camera from 20 deg right of the door's normal towards it.
+    R = T_rel[:3, :3]  # the new camera's forward axis, in the old camera (x right, z ahead)
+    assert motion.dyaw_rad == pytest.approx(math.atan2(R[0, 2], R[2, 2]), abs=1e-3)
+    assert motion.dyaw_rad < 0.0
 
 
 async def test_a_frame_from_the_camera_stream_drives_the_oracle(sim, oracle) -> None:

@@ -78,6 +78,8 @@ def _door_mission(tmp: Path, steps: list[dict[str, Any]]) -> Path:
         if step["skill"] == "imagine_servo":
             out += steps
             continue
+        if step["skill"] == "align":  # takes the foresight's last steps; there is none
+            continue
         if step["skill"] == "hold":
             step["duration_s"] = 0.5
         elif step["skill"] == "forward":

@@ -13,6 +13,7 @@ from i2s_flight.safety import SafetyLimits
 from mission_skills.schema import (
     MISSIONS_DIR,
     SKILLS,
+    Align,
     Forward,
     Goto,
     ImagineServo,
@@ -50,18 +51,20 @@ def errors_of(path: Path) -> list[str]:
 def test_shipped_door_cross_validates() -> None:
     m = load_mission(shipped_mission("door_cross"))
     assert m.name == "door_cross"
-    assert [s.skill for s in m.steps] == ["takeoff", "hold", "imagine_servo", "forward", "land"]
-    takeoff, servo, fwd = m.steps[0], m.steps[2], m.steps[3]
+    skills = [s.skill for s in m.steps]
+    assert skills == ["takeoff", "hold", "imagine_servo", "align", "forward", "land"]
+    takeoff, servo, align, fwd = m.steps[0], m.steps[2], m.steps[3], m.steps[4]
     assert isinstance(takeoff, Takeoff) and takeoff.alt_m == pytest.approx(1.2)
     assert isinstance(servo, ImagineServo)
     assert servo.prompt == "cross the door"
     assert servo.eps_phi == 650 and servo.subgoal_budget == 28
+    assert isinstance(align, Align) and align.prompt == servo.prompt
     assert isinstance(fwd, Forward) and (fwd.distance_m, fwd.speed_m_s) == (2.0, 0.5)
     assert isinstance(m.limits, SafetyLimits) and m.limits.max_alt_m == 3.0
     assert m.foresight is not None and m.foresight.backend == "warp"  # the shipped model
     assert m.foresight.options["model_dir"] == "models/door_cross"
     assert isinstance(m.camera.mount.mount(), CameraMount)
-    assert m.where(("steps", 3, "forward", "speed_m_s")).endswith("door_cross.yaml:108")
+    assert m.where(("steps", 4, "forward", "speed_m_s")).endswith("door_cross.yaml:117")
 
 
 def test_every_shipped_mission_validates() -> None:
@@ -75,12 +78,12 @@ def test_the_error_example_in_door_cross_comments_is_true(tmp_path: Path) -> Non
     text = shipped_mission("door_cross").read_text()
     lines = text.splitlines()
     # The comment at the top promises this exact message for a negative forward speed.
-    assert "#   door_cross.yaml:108: steps[3].forward.speed_m_s: must be > 0, got -1.0" in lines
-    assert lines[107].strip() == "speed_m_s: 0.5"
-    lines[107] = lines[107].replace("0.5", "-1.0")
+    assert "#   door_cross.yaml:117: steps[4].forward.speed_m_s: must be > 0, got -1.0" in lines
+    assert lines[116].strip() == "speed_m_s: 0.5"
+    lines[116] = lines[116].replace("0.5", "-1.0")
     path = tmp_path / "door_cross.yaml"
     path.write_text("\n".join(lines) + "\n")
-    assert errors_of(path) == [f"{path}:108: steps[3].forward.speed_m_s: must be > 0, got -1.0"]
+    assert errors_of(path) == [f"{path}:117: steps[4].forward.speed_m_s: must be > 0, got -1.0"]
 
 
 def test_unknown_skill_lists_known_ones(tmp_path: Path) -> None:
