@@ -4,10 +4,10 @@ left, by its own numbers, instead of an image servo that cannot see them.
 Why: in front of the door the servo stops where the foresight's subgoal no longer moves
 the view (Algorithm 1's ``eps_p``, or the warp editor's ``arrive_wall_m``), and a warp
 subgoal of the door wall moves the view alike for a sideways slide and a turn (one plane,
-seen face on). Of the 28 failures in 100 held-out rooms of the strict shim
-(docs/results.md), 10 touched the door frame or a leaf in the forward skill, flying on
-from 0.3-0.6 m beside the door's axis; the editor's predicted step there pointed the right
-way in 6 of them. So: look, take the foresight's predicted step (the camera move of
+seen face on). On the strict shim, 11 of the shipped model's 14 failures in 100 held-out
+rooms came in the forward skill; in 7 of them the vehicle had stopped 0.3-0.6 m beside
+the door's axis, and in 6 of those the editor's predicted step pointed the right way.
+So: look, take the foresight's predicted step (the camera move of
 :func:`~i2s_flight.foresight.base.subgoal_motion`) in the horizontal plane with its turn,
 look again, up to ``max_moves`` times, until the step left is shorter than
 ``tolerance_m`` sideways and ``tolerance_deg`` in heading.

@@ -4,6 +4,10 @@ changing (the foresight "has arrived") or the subgoal budget is spent.
 1. Imagine ``I_g`` from the current view and the prompt. The foresight may be slow or
    remote: it runs as a task while the vehicle holds and frames keep being acknowledged.
 2. If ``I_g`` differs from the previous subgoal by less than ``eps_p``: arrived, done.
+   With ``arrival: foresight``, only if the foresight does not say otherwise: a backend
+   that knows whether it has arrived (``Subgoal.info["arrived"]``, the warp editors) and
+   says it has not is asked again (two alike subgoals then mean a servo that did not move
+   the vehicle: a half step 2 m from the wall is within ``eps_phi`` of the view at once).
 3. Servo towards ``I_g`` (one controller step per frame, off the event loop) until the
    photometric error is below ``eps_phi`` or ``servo_max_steps`` steps have run.
 4. Back to 1.
@@ -28,6 +32,7 @@ from pydantic import Field, field_validator, model_validator
 
 import i2s_flight.servo  # noqa: F401  (registers the controllers the step may name)
 from i2s_flight.foresight.base import (
+    ARRIVED,
     ForesightError,
     ForesightTimeout,
     Observation,
@@ -136,6 +141,9 @@ class ImagineServo(_Step):
     controller_options: dict[str, Any] = Field(default_factory=dict)
     servo_max_steps: PosInt = 300
     """Control steps per subgoal before moving on to the next one."""
+    arrival: Literal["eps_p", "foresight"] = "eps_p"
+    """``eps_p``: the paper's test alone; ``foresight``: and not while the foresight says it
+    has not arrived (module docstring, step 2)."""
 
     @field_validator("prompt")
     @classmethod
@@ -231,7 +239,7 @@ class ImagineServoSkill:
                         info=subgoal.info,
                         eps_phi=st.eps_phi,
                     )
-                if diff < st.eps_p:
+                if diff < st.eps_p and _arrival_allowed(st.arrival, subgoal):
                     rt.hold("skill_hold")
                     return SkillResult(
                         True,
@@ -323,6 +331,11 @@ class ImagineServoSkill:
                 break
         rt.hold("skill_hold")
         return last_index, subgoal_servo(k, pes, vs, ts, st.eps_phi)
+
+
+def _arrival_allowed(arrival: str, subgoal: Subgoal) -> bool:
+    """May ``eps_p`` end the loop here (``arrival``: the step's field)?"""
+    return arrival == "eps_p" or subgoal.info.get(ARRIVED) is not False
 
 
 def _result_data(subgoals: int, servo: list[SubgoalServo]) -> dict[str, Any]:

@@ -145,6 +145,10 @@ def subgoal_difference(a: Subgoal | np.ndarray, b: Subgoal | np.ndarray) -> floa
     return float(np.einsum("ijk,ijk->", d, d) / (ra.shape[0] * ra.shape[1]))
 
 
+#: The ``Subgoal.info`` key of a backend that knows whether it has arrived (the warp
+#: editors: True when the subgoal is the view itself, False while it asks for a move).
+ARRIVED = "arrived"
+
 #: The ``Subgoal.info`` keys of the camera move a subgoal stands for: ``t_m`` (right, down,
 #: forward in the observation's camera frame, metres) and ``dyaw_deg`` (heading change,
 #: positive turning right). The warp editor predicts them; the oracle knows them.

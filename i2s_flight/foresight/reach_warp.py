@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from i2s_flight.foresight.base import FORESIGHTS, ForesightError, Observation
+from i2s_flight.foresight.base import ARRIVED, FORESIGHTS, ForesightError, Observation
 from i2s_flight.foresight.reach_geometry import ReachParams, pose_vector, warp_view
 from i2s_flight.foresight.warp import WarpForesight
 
@@ -92,7 +92,7 @@ class ReachWarpForesight(WarpForesight):
         else:
             out = warp_view(frame.rgb, params, fraction, frame.intrinsics.K)
         info = {
-            "arrived": bool(arrived),
+            ARRIVED: bool(arrived),
             "t_m": [round(float(v), 4) for v in params.t_m],
             "angle_deg": round(math.degrees(params.angle_rad), 2),
             "standoff_m": round(params.standoff_m, 3),

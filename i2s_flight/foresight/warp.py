@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from i2s_flight.foresight.base import (
+    ARRIVED,
     FORESIGHTS,
     ForesightError,
     Observation,
@@ -201,7 +202,7 @@ class WarpForesight:
         else:
             out = warp_view(rgb, params.scaled(self.step_scale), K)
         info = {
-            "arrived": bool(arrived),
+            ARRIVED: bool(arrived),
             "t_m": [round(float(v), 4) for v in params.t_m],
             "dyaw_deg": round(math.degrees(params.dyaw_rad), 2),
             "wall_heading_deg": round(math.degrees(params.wall_heading_rad), 2),

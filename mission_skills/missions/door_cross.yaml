@@ -4,7 +4,7 @@
 #
 # Copy this file to write your own mission. The whole file is validated before anything is
 # sent to the vehicle; an error names file:line, the field and the value, e.g.
-#   door_cross.yaml:117: steps[4].forward.speed_m_s: must be > 0, got -1.0
+#   door_cross.yaml:120: steps[4].forward.speed_m_s: must be > 0, got -1.0
 # Unknown fields are errors, so a typo never silently falls back to a default.
 #
 # Units are in the names: _m metres, _m_s metres per second, _deg degrees, _s seconds.
@@ -99,6 +99,9 @@ steps:
       iterations: 10            # Adam steps of the directional network per control step
       vehicle_tau_s: 0.65       # the vehicle's velocity lag, in the horizon's model: brake early
       selection: mean           # the network at its input's mean, not the best of fresh draws
+    arrival: foresight          # eps_p ends the loop only where the editor says it has
+                                # arrived (two alike half-step subgoals 2 m from the wall
+                                # meant a servo that did not move, not arrival)
     timeout_s: 320              # the whole step; on timeout the mission holds, then lands
 
   # 4. The last steps: in front of the door the servo stops 0.3-0.6 m beside its axis at

@@ -64,7 +64,7 @@ def test_shipped_door_cross_validates() -> None:
     assert m.foresight is not None and m.foresight.backend == "warp"  # the shipped model
     assert m.foresight.options["model_dir"] == "models/door_cross"
     assert isinstance(m.camera.mount.mount(), CameraMount)
-    assert m.where(("steps", 4, "forward", "speed_m_s")).endswith("door_cross.yaml:117")
+    assert m.where(("steps", 4, "forward", "speed_m_s")).endswith("door_cross.yaml:120")
 
 
 def test_every_shipped_mission_validates() -> None:
@@ -78,12 +78,12 @@ def test_the_error_example_in_door_cross_comments_is_true(tmp_path: Path) -> Non
     text = shipped_mission("door_cross").read_text()
     lines = text.splitlines()
     # The comment at the top promises this exact message for a negative forward speed.
-    assert "#   door_cross.yaml:117: steps[4].forward.speed_m_s: must be > 0, got -1.0" in lines
-    assert lines[116].strip() == "speed_m_s: 0.5"
-    lines[116] = lines[116].replace("0.5", "-1.0")
+    assert "#   door_cross.yaml:120: steps[4].forward.speed_m_s: must be > 0, got -1.0" in lines
+    assert lines[119].strip() == "speed_m_s: 0.5"
+    lines[119] = lines[119].replace("0.5", "-1.0")
     path = tmp_path / "door_cross.yaml"
     path.write_text("\n".join(lines) + "\n")
-    assert errors_of(path) == [f"{path}:117: steps[4].forward.speed_m_s: must be > 0, got -1.0"]
+    assert errors_of(path) == [f"{path}:120: steps[4].forward.speed_m_s: must be > 0, got -1.0"]
 
 
 def test_unknown_skill_lists_known_ones(tmp_path: Path) -> None:
