@@ -43,6 +43,9 @@ MOVE_DONE_RAD = math.radians(1.5)
 MOVE_GAIN = 0.8  # commanded speed per metre left, 1/s (the vehicle lags ~0.65 s)
 MOVE_MIN_SPEED_M_S = 0.05  # the tail of the P law would take seconds for centimetres
 YAW_GAIN = 2.0  # yaw rate per radian left, 1/s
+#: The flight log's ``event`` messages of each look (one imagine each).
+STEP_LEFT = "align: the step left"
+NO_MOTION = "align: the foresight gives no camera motion"
 
 
 class Align(_Step):
@@ -100,6 +103,8 @@ class AlignSkill:
                     rt.hold("skill_hold")
                     raise rt.fault("foresight", str(e)) from e
             motion = subgoal_motion(subgoal)
+            if motion is None and ctx.flightlog is not None:
+                ctx.flightlog.write("event", t_s=rt.now(), message=NO_MOTION, look=k)
             if motion is None:
                 # The shipped mission flown with a foresight that paints pixels (ip2p, the
                 # final image): nothing to align by, so the mission goes on as without it.
@@ -118,7 +123,7 @@ class AlignSkill:
                 ctx.flightlog.write(
                     "event",
                     t_s=rt.now(),
-                    message="align: the step left",
+                    message=STEP_LEFT,
                     look=k,
                     forward_m=round(float(t_body[0]), 4),
                     right_m=round(float(t_body[1]), 4),

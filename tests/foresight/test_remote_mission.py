@@ -134,7 +134,10 @@ def test_door_mission_flies_with_the_remote_foresight(
     imagine = next(s for s in summary["report"]["steps"] if s["skill"] == "imagine_servo")
     assert imagine["ok"], imagine  # budget spent or arrived: the loop ran to its end
     _landed_safely(summary)
-    assert service.served == len(subgoals), service.output()
+    # One request per subgoal, and one per look of the align step after the servo.
+    looks = [r for r in records if r["kind"] == "event" and r["message"].startswith("align:")]
+    assert looks, records
+    assert service.served == len(subgoals) + len(looks), service.output()
     assert code == 0, service.output()
 
 
