@@ -22,10 +22,9 @@ holds ``settle_s`` so that the next look is of a level, still camera. A move is 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Literal
 
 import numpy as np
-from pydantic import Field, field_validator
 
 from i2s_flight.command_source import CommandSource
 from i2s_flight.foresight.base import ForesightError, subgoal_motion
@@ -33,7 +32,7 @@ from i2s_flight.frames import wrap_angle, yaw_matrix
 from i2s_flight.types import BodyVelocityCommand
 from mission_skills.basic import ALT_HOLD_GAIN, TICK_S
 from mission_skills.imagine_servo import imagine_holding
-from mission_skills.schema_base import PosFloat, PosInt, _Step
+from mission_skills.schema_base import PosFloat, PosInt, Prompt, _Step
 from mission_skills.skill import SKILLS, SkillContext, SkillResult
 
 #: A move is over when the integrated displacement is this close to it (m) and the heading
@@ -54,7 +53,7 @@ class Align(_Step):
     ``tolerance_m`` sideways and ``tolerance_deg``, or after ``max_moves`` moves."""
 
     skill: Literal["align"]
-    prompt: Annotated[str, Field(min_length=1)]
+    prompt: Prompt
     """The foresight's prompt (that of the imagine_servo step before it)."""
     max_moves: PosInt = 3
     tolerance_m: PosFloat = 0.08
@@ -66,13 +65,6 @@ class Align(_Step):
     move_timeout_s: PosFloat = 8.0
     """One move; when it runs out the vehicle holds and looks again."""
     timeout_s: PosFloat = 60.0
-
-    @field_validator("prompt")
-    @classmethod
-    def _prompt_not_blank(cls, v: str) -> str:
-        if not v.strip():
-            raise ValueError(f"must not be blank, got {v!r}")
-        return v.strip()
 
 
 @SKILLS.register("align", step=Align, kinds=("drone",))

@@ -25,10 +25,10 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, model_validator
 
 import i2s_flight.servo  # noqa: F401  (registers the controllers the step may name)
 from i2s_flight.foresight.base import (
@@ -42,7 +42,7 @@ from i2s_flight.foresight.base import (
 from i2s_flight.servo.base import CONTROLLERS, Controller, ServoObservation
 from i2s_flight.servo.metrics import SubgoalServo, subgoal_servo
 from i2s_flight.types import Frame
-from mission_skills.schema_base import Name, PosFloat, PosInt, _LocatedIssues, _Step
+from mission_skills.schema_base import Name, PosFloat, PosInt, Prompt, _LocatedIssues, _Step
 from mission_skills.schema_options import CONTROLLER_RUNTIME_ARGUMENTS, option_issues
 from mission_skills.servo_inputs import ServoInputs, subgoal_tilt
 from mission_skills.skill import SKILLS, ArmSurface, SkillContext, SkillResult
@@ -130,7 +130,7 @@ class ImagineServo(_Step):
     "has arrived" (two successive subgoals closer than ``eps_p``) or the budget is spent."""
 
     skill: Literal["imagine_servo"]
-    prompt: Annotated[str, Field(min_length=1)]
+    prompt: Prompt
     eps_p: PosFloat = 200.0
     """Successive-subgoal difference: MSE over pixels and channels of uint8 RGB."""
     eps_phi: PosFloat = 650.0
@@ -144,13 +144,6 @@ class ImagineServo(_Step):
     arrival: Literal["eps_p", "foresight"] = "eps_p"
     """``eps_p``: the paper's test alone; ``foresight``: and not while the foresight says it
     has not arrived (module docstring, step 2)."""
-
-    @field_validator("prompt")
-    @classmethod
-    def _prompt_not_blank(cls, v: str) -> str:
-        if not v.strip():
-            raise ValueError(f"must not be blank, got {v!r}")
-        return v.strip()
 
     @model_validator(mode="after")
     def _controller_and_options(self) -> ImagineServo:

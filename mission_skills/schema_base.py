@@ -13,7 +13,15 @@ from collections.abc import Sequence
 from typing import Annotated, Any, ClassVar
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, create_model, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    create_model,
+    model_validator,
+)
 
 from i2s_flight.safety import SafetyLimitsError
 
@@ -23,6 +31,16 @@ PosFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
 PosInt = Annotated[int, Field(gt=0)]
 Name = Annotated[str, Field(min_length=1, pattern=r"^\S+$")]
+
+
+def _not_blank(v: str) -> str:
+    if not v.strip():
+        raise ValueError(f"must not be blank, got {v!r}")
+    return v.strip()
+
+
+#: A foresight prompt: text, stripped; blank is refused.
+Prompt = Annotated[str, Field(min_length=1), AfterValidator(_not_blank)]
 
 
 class MissionError(ValueError):

@@ -1,9 +1,10 @@
 """``imagine_servo``'s ``arrival``: Algorithm 1's ``eps_p`` alone, or only where the
 foresight does not say it is still on its way (``Subgoal.info["arrived"]``).
 
-In 5 of 180 strict-shim door flights of the shipped warp editor the loop ended by eps_p
-while the editor still asked for a 0.3-0.5 m step (its subgoal within eps_phi of the view
-at once, so the vehicle did not move and the next subgoal was alike); all 5 failed. Flown
+In 2 of 100 held-out strict-shim door flights of the shipped warp editor the loop ended by
+eps_p 1.7-3.3 m from the door while the editor still asked for a 0.3-0.5 m step (its
+subgoal within eps_phi of the view at once, so the vehicle did not move and the next
+subgoal was alike); both failed. Flown
 on the real shim (plain world), real MAVLink and the real Zenoh camera, in-process, with a
 test foresight that hands back the view itself and says ``arrived`` as told. MAVLink
 instance 173, Zenoh TCP 17874-17876.
