@@ -30,7 +30,7 @@ from i2s_flight.command_source import CommandSource
 from i2s_flight.foresight.base import ForesightError, subgoal_motion
 from i2s_flight.frames import wrap_angle, yaw_matrix
 from i2s_flight.types import BodyVelocityCommand
-from mission_skills.basic import ALT_HOLD_GAIN, TICK_S
+from mission_skills.basic import ALT_HOLD_GAIN, TICK_S, hold_for
 from mission_skills.imagine_servo import imagine_holding
 from mission_skills.schema_base import PosFloat, PosInt, Prompt, _Step
 from mission_skills.skill import SKILLS, SkillContext, SkillResult
@@ -86,7 +86,7 @@ class AlignSkill:
         last_index = -1
         moves: list[dict[str, float]] = []
         for k in range(st.max_moves + 1):
-            await self._settle(ctx)
+            await hold_for(ctx, st.settle_s)  # the next look is of a level, still camera
             with rt.consume_frames():
                 frame = await rt.next_frame(last_index)
                 try:
@@ -95,11 +95,11 @@ class AlignSkill:
                     rt.hold("skill_hold")
                     raise rt.fault("foresight", str(e)) from e
             motion = subgoal_motion(subgoal)
-            if motion is None and ctx.flightlog is not None:
-                ctx.flightlog.write("event", t_s=rt.now(), message=NO_MOTION, look=k)
             if motion is None:
                 # The shipped mission flown with a foresight that paints pixels (ip2p, the
                 # final image): nothing to align by, so the mission goes on as without it.
+                if ctx.flightlog is not None:
+                    ctx.flightlog.write("event", t_s=rt.now(), message=NO_MOTION, look=k)
                 rt.hold("skill_hold")
                 return SkillResult(
                     True,
@@ -146,14 +146,6 @@ class AlignSkill:
             f"{math.degrees(dyaw):.1f} deg",
             {"moves": moves},
         )
-
-    async def _settle(self, ctx: SkillContext) -> None:
-        rt = ctx.rt
-        end = rt.now() + self.step.settle_s
-        while rt.now() < end:
-            rt.check()
-            rt.hold("skill_hold")
-            await rt.tick(TICK_S)
 
     async def _move(
         self, ctx: SkillContext, d_body_m: np.ndarray, dyaw_rad: float, timeout_s: float

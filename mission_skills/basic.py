@@ -165,6 +165,15 @@ class Rtl(_Step):
 # ---------------------------------------------------------------------------- skills
 
 
+async def hold_for(ctx: SkillContext, duration_s: float) -> None:
+    """Hold (zero velocity, through the governor) for ``duration_s`` on the robot's clock."""
+    end = ctx.rt.now() + duration_s
+    while ctx.rt.now() < end:
+        ctx.rt.check()
+        ctx.rt.hold("skill_hold")
+        await ctx.rt.tick(TICK_S)
+
+
 async def _ensure_offboard(ctx: SkillContext) -> None:
     if not ctx.rt.offboard:
         await ctx.rt.enter_offboard()
@@ -239,11 +248,7 @@ class HoldSkill:
 
     async def run(self, ctx: SkillContext) -> SkillResult:
         await _ensure_offboard(ctx)
-        end = ctx.rt.now() + self.step.duration_s
-        while ctx.rt.now() < end:
-            ctx.rt.check()
-            ctx.rt.hold("skill_hold")
-            await ctx.rt.tick(TICK_S)
+        await hold_for(ctx, self.step.duration_s)
         return SkillResult(True, f"held {self.step.duration_s:.1f} s")
 
 

@@ -166,7 +166,7 @@ class SubgoalMotion:
 def subgoal_motion(subgoal: Subgoal) -> SubgoalMotion | None:
     """The move in ``subgoal.info`` (:data:`MOTION_KEYS`), or None where the backend gives
     none (InstructPix2Pix paints pixels and knows no motion) or it is not finite."""
-    t, dyaw = subgoal.info.get("t_m"), subgoal.info.get("dyaw_deg")
+    t, dyaw = (subgoal.info.get(key) for key in MOTION_KEYS)
     if t is None or dyaw is None:
         return None
     try:
