@@ -11,10 +11,17 @@ Per world seed (``np.random.default_rng([seed, POSE_STREAM])``), in the ``door``
 
 1. The take-off pose: the spawn, 1.0-1.4 m up, the spawn's heading.
 2. The expert path from there; ``samples`` poses drawn on it (arc length uniform; a
-   sixth at the start, a sixth within 0.3 m of its end, where the answer is "stay"),
-   each moved by up to ``jitter_m`` horizontally, ``jitter_m / 2`` vertically and
-   ``jitter_deg`` of heading, as a flight strays from the path; a pose that would touch
-   something or leave the room is drawn again.
+   sixth at the start, a sixth within 0.3 m of its end, where the answer is "stay", and
+   a sixth past its end, up to ``close_m`` nearer the wall, where the answer is "back
+   off to the standoff"), each moved by up to ``jitter_m`` horizontally, ``jitter_m / 2``
+   vertically and ``jitter_deg`` of heading, as a flight strays from the path; a pose
+   that would touch something or leave the room is drawn again.
+
+   Why the last two (generator version 2): flights stray further than version 1's
+   views (0.3 m, 12 deg, never nearer the wall than the standoff less 0.3 m). On the
+   strict shim the servo stood 0.4-0.7 m from the wall, where version 1's model read
+   the wall 1.3-2.4 m away, and 45-80 deg off the door's bearing (rooms 1000012,
+   1000019 and 1000023 of the held-out set).
 3. For each: the view (``size`` px), the six target numbers, and the view at the target
    pose (the oracle's subgoal, for measuring subgoal quality).
 
@@ -38,7 +45,7 @@ import numpy as np
 from i2s_flight.datasets.format import EVAL_SEED_START
 from i2s_flight.datasets.poses import KIND, generate_shards
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 POSE_STREAM = 0x5EED
 SHARD_SEEDS = 20
 _TRIES = 50
@@ -53,7 +60,8 @@ class DoorPosesConfig:
     spacing_m: float = 0.6
     standoff_m: float = 1.0
     jitter_m: float = 0.3
-    jitter_deg: float = 12.0
+    jitter_deg: float = 24.0
+    close_m: float = 0.6  # how far past the standoff, towards the wall, a sixth may go
     vfov_deg: float = 60.0
 
     def __post_init__(self) -> None:
@@ -61,6 +69,12 @@ class DoorPosesConfig:
             raise ValueError(
                 f"door-poses: need >= 1 seed and sample, got {self.seeds}, {self.samples}"
             )
+        if not 0.0 <= self.close_m < self.standoff_m:
+            raise ValueError(
+                f"door-poses: close_m must be 0..standoff_m ({self.standoff_m}), got {self.close_m}"
+            )
+        if not 0.0 <= self.jitter_deg <= 90.0:
+            raise ValueError(f"door-poses: --jitter-deg must be 0..90, got {self.jitter_deg}")
         if not 16 <= self.size <= 512:
             raise ValueError(f"door-poses: --size must be 16..512 px, got {self.size}")
         last = self.seed_start + self.seeds - 1
@@ -117,7 +131,7 @@ def render_seed(seed: int, config: DoorPosesConfig, client_id: int) -> dict[str,
             for _ in range(_TRIES):
                 if part == 0:
                     i = 0
-                elif part == 1:
+                elif part in (1, 2):
                     i = int(rng.integers(max(0, n - 7), n))  # within 0.3 m of the end
                 else:
                     i = int(rng.integers(0, n))
@@ -127,6 +141,8 @@ def render_seed(seed: int, config: DoorPosesConfig, client_id: int) -> dict[str,
                 a = float(rng.uniform(0, 2 * math.pi))
                 dz = float(rng.uniform(-0.5, 0.5)) * config.jitter_m
                 p = base[:3, 3] + np.array([r * math.cos(a), r * math.sin(a), dz])
+                if part == 2:  # past the end, towards the wall
+                    p = p + float(rng.uniform(0.0, config.close_m)) * door.normal_ned
                 h = heading + math.radians(float(rng.uniform(-1, 1)) * config.jitter_deg)
                 T = _camera_T(p, h)
                 body = p - 0.1 * np.array([math.cos(h), math.sin(h), 0.0])

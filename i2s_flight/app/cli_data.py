@@ -61,6 +61,10 @@ def dataset_door_poses(
     ] = 0,
     samples: Annotated[int, typer.Option(help="Poses per room.")] = 24,
     size: Annotated[int, typer.Option(help="Image width = height, px.")] = 64,
+    jitter_deg: Annotated[
+        float | None,
+        typer.Option(help="Heading spread about the expert path, deg either side (default 12)."),
+    ] = None,
     jobs: Annotated[int, typer.Option(help="Worker processes.")] = 1,
 ) -> None:
     """Views at poses around the expert paths with the warp editor's targets
@@ -68,7 +72,8 @@ def dataset_door_poses(
     from sitl.dataset_door_poses import DoorPosesConfig, generate_door_poses
 
     try:
-        config = DoorPosesConfig(seeds=seeds, seed_start=seed, samples=samples, size=size)
+        spread = {} if jitter_deg is None else {"jitter_deg": jitter_deg}
+        config = DoorPosesConfig(seeds=seeds, seed_start=seed, samples=samples, size=size, **spread)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     if jobs < 1:
