@@ -63,7 +63,7 @@ def dataset_door_poses(
     size: Annotated[int, typer.Option(help="Image width = height, px.")] = 64,
     jitter_deg: Annotated[
         float | None,
-        typer.Option(help="Heading spread about the expert path, deg either side (default 12)."),
+        typer.Option(help="Heading spread about the expert path, deg either side (default 24)."),
     ] = None,
     jobs: Annotated[int, typer.Option(help="Worker processes.")] = 1,
 ) -> None:
