@@ -322,3 +322,18 @@ def test_flags_show_no_value_placeholder_in_help(command: tuple[str, ...], tmp_p
     assert proc.returncode == 0, proc.stderr
     assert "<bool>" not in proc.stdout
     assert "--help" in proc.stdout and re.search(r"<(int|str|path|float|text)>", proc.stdout)
+
+
+@pytest.mark.parametrize("spread", ["100", "-1"])
+def test_door_poses_refuses_a_heading_spread_outside_0_to_90_deg(
+    tmp_path: Path, spread: str
+) -> None:
+    out = tmp_path / "poses"
+    code, stderr = i2s_flight(
+        "dataset", "door-poses", "--out", str(out), "--seeds", "1", "--jitter-deg", spread,
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert code == 2
+    line = one_line(stderr)
+    assert "--jitter-deg" in line and "0..90" in line, line
+    assert not out.exists()
