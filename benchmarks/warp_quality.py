@@ -41,15 +41,11 @@ def measure(
     model_dir: Path, data: Path, near_m: float = 0.7, turn_deg: float = 8.0
 ) -> dict[str, Any]:
     """The figures of one model on one held-out folder (module docstring)."""
-    import torch
-
     from i2s_flight.datasets.poses import load_door_poses
     from i2s_flight.foresight.warp_model import load_warp_model
     from i2s_flight.foresight.warp_train import evaluate_warp, predict
 
-    torch.set_num_threads(1)
-    model = load_warp_model(model_dir)
-    model.eval()
+    model = load_warp_model(model_dir)  # in eval mode
     q = evaluate_warp(model, data)
     ds = load_door_poses(data)
     truth, pred = ds["targets"].astype(np.float64), predict(model, ds["images"])
@@ -82,6 +78,9 @@ def main() -> None:
     ap.add_argument("--turn-deg", type=float, default=8.0)
     add_json_option(ap)
     args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(1)  # here, not in measure(): a caller's process keeps its threads
     models = args.model or [SHIPPED]
     for path in (args.data / "manifest.json", *(m / "config.json" for m in models)):
         if not path.is_file():
